@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# One-time set-up shared by the quick-start scripts; safe to run again (every step is skipped when
+# already done). Source it: it exports the variables the build and the binaries need.
+#
+# - a Python virtual environment outside the checkout (so a fresh clone reuses it), holding the
+#   pinned torch wheel that provides libtorch for tch, plus the reference libraries the parity
+#   tests compare against;
+# - protoc (Debian's protobuf-compiler) for the gRPC schemas;
+# - LIBTORCH_USE_PYTORCH=1 and the loader path to torch's libraries.
+set -euo pipefail
+
+PNP_HOME="${PNP_HOME:-$HOME/.cache/pnp}"
+PNP_VENV="${PNP_VENV:-$PNP_HOME/venv}"
+TORCH_VERSION="2.15.0"          # the libtorch version tch 0.27 expects
+PY_TEST_REQS=(
+  "stable-baselines3==2.7.*" "gymnasium" "numpy" "safetensors" "tensorboard" "scipy"
+  "tqdm" "rich" "scikit-learn"
+)
+IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+mkdir -p "$PNP_HOME"
+if [ ! -x "$PNP_VENV/bin/python" ]; then
+  log "creating virtual environment $PNP_VENV"
+  python3 -m venv "$PNP_VENV"
+fi
+PY="$PNP_VENV/bin/python"
+
+if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
+  log "installing torch==$TORCH_VERSION (about 5 GB, once)"
+  "$PY" -m pip install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
+fi
+
+if [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; then
+  if ! "$PY" -c "import stable_baselines3, imitation, safetensors, tensorboard, gymnasium" 2>/dev/null; then
+    log "installing the reference libraries for the parity tests"
+    "$PY" -m pip install --quiet --disable-pip-version-check "${PY_TEST_REQS[@]}"
+    "$PY" -m pip install --quiet --disable-pip-version-check --no-deps "imitation==$IMITATION_VERSION"
+  fi
+fi
+
+if ! command -v protoc >/dev/null 2>&1; then
+  log "installing protoc (protobuf-compiler)"
+  if [ "$(id -u)" = "0" ]; then
+    apt-get update -qq >/dev/null && apt-get install -y -qq protobuf-compiler >/dev/null
+  else
+    sudo apt-get update -qq >/dev/null && sudo apt-get install -y -qq protobuf-compiler >/dev/null
+  fi
+fi
+
+TORCH_LIB="$("$PY" -c 'import os, torch; print(os.path.join(os.path.dirname(torch.__file__), "lib"))')"
+export PNP_VENV PNP_PYTHON="$PY"
+export LIBTORCH_USE_PYTORCH=1
+export PATH="$PNP_VENV/bin:$PATH"
+export LD_LIBRARY_PATH="$TORCH_LIB${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
