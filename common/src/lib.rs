@@ -2,7 +2,10 @@
 //! the neural nets and transports.
 
 pub mod atomic_file;
+pub mod dataset;
 pub mod layout;
+pub mod nets;
 
 pub use atomic_file::write_atomic;
+pub use dataset::{DatasetError, DemoDataset, DemoMeta, DemoPhase, Episode, Outcome, Transition};
 pub use layout::{LayoutMismatch, ObsLayout};

@@ -1,0 +1,20 @@
+//! The neural nets shared by the learner, the discriminator and the actors: an MLP builder, the
+//! Gaussian policy and value net (PPO), the AIRL reward nets, running input normalization, and
+//! net files that record architecture, observation layout and version.
+
+pub mod checkpoint;
+pub mod mlp;
+pub mod policy;
+pub mod reward;
+pub mod running_norm;
+
+pub use checkpoint::{load_net, read_net_file, save_net, NetFileError, NetHeader, NET_FILE_VERSION};
+pub use mlp::{Activation, Mlp, MlpArch, WeightInit};
+pub use policy::{ActorCriticArch, GaussianPolicy, ValueNet, THESIS_HIDDEN};
+pub use reward::{RewardNet, RewardNetArch, RewardNetKind};
+pub use running_norm::RunningNorm;
+
+/// CUDA where available, else CPU: the same code runs on both.
+pub fn default_device() -> tch::Device {
+    tch::Device::cuda_if_available()
+}

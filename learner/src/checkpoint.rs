@@ -1,0 +1,103 @@
+//! Exact-resume checkpoints of a PPO agent: weights, Adam moments and step, normalization
+//! statistics, counters, the random-number stream's position, config and architecture, the
+//! observation layout. One safetensors file, written atomically and checksummed.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
+
+use crate::config::PpoConfig;
+use crate::normalize::{ObsNormalizer, RewardNormalizer};
+use crate::ppo::{Counters, Ppo};
+use crate::rng::{LearnerRng, RngState};
+use pnp_common::nets::checkpoint::{copy_into_var_store, decode_tensors, encode_tensors};
+use pnp_common::nets::ActorCriticArch;
+use pnp_common::ObsLayout;
+
+pub const PPO_CHECKPOINT_VERSION: u32 = 1;
+
+/// The non-tensor part, stored as JSON in the file's metadata under `state`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PpoState {
+    version: u32,
+    config: PpoConfig,
+    arch: ActorCriticArch,
+    layout_name: String,
+    layout_hash: String,
+    layout_dim: usize,
+    counters: Counters,
+    total_timesteps: u64,
+    rng: RngState,
+    obs_norm: Option<ObsNormalizer>,
+    reward_norm: Option<RewardNormalizer>,
+}
+
+impl Ppo {
+    /// Writes everything a resumed run needs to continue bit for bit.
+    pub fn save_checkpoint(&self, path: &Path, layout: &ObsLayout) -> anyhow::Result<()> {
+        if layout.dim() != self.obs_dim() {
+            bail!("saving PPO checkpoint {}: layout `{}` has {} features, the policy takes {}", path.display(), layout.name, layout.dim(), self.obs_dim());
+        }
+        let mut tensors = BTreeMap::new();
+        for (k, v) in self.vs.variables() {
+            tensors.insert(format!("net/{k}"), v);
+        }
+        for (k, v) in self.optimizer.state_tensors() {
+            tensors.insert(format!("optim/{k}"), v);
+        }
+        let state = PpoState {
+            version: PPO_CHECKPOINT_VERSION,
+            config: self.config.clone(),
+            arch: self.arch.clone(),
+            layout_name: layout.name.clone(),
+            layout_hash: layout.hash(),
+            layout_dim: layout.dim(),
+            counters: self.counters.clone(),
+            total_timesteps: self.total_timesteps,
+            rng: self.rng.state(),
+            obs_norm: self.obs_norm.clone(),
+            reward_norm: self.reward_norm.clone(),
+        };
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), "pnp-ppo-checkpoint".to_string());
+        meta.insert("state".to_string(), serde_json::to_string(&state)?);
+        let bytes = encode_tensors(&tensors, meta);
+        pnp_common::write_atomic(path, &bytes)?;
+        Ok(())
+    }
+
+    /// Rebuilds an agent from a checkpoint made for `layout`; refuses another layout, version or
+    /// a damaged file, naming which.
+    pub fn load_checkpoint(path: &Path, layout: &ObsLayout, device: tch::Device) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading PPO checkpoint {}", path.display()))?;
+        let (tensors, meta) = decode_tensors(path, &bytes)?;
+        if meta.get("format").map(String::as_str) != Some("pnp-ppo-checkpoint") {
+            bail!("{} is not a PPO checkpoint (format {:?})", path.display(), meta.get("format"));
+        }
+        let state: PpoState = serde_json::from_str(meta.get("state").context("PPO checkpoint has no `state`")?)
+            .with_context(|| format!("parsing the state of PPO checkpoint {}", path.display()))?;
+        if state.version != PPO_CHECKPOINT_VERSION {
+            bail!("{}: PPO checkpoint version {}, this build reads {}", path.display(), state.version, PPO_CHECKPOINT_VERSION);
+        }
+        layout
+            .check("PPO checkpoint", &state.layout_name, &state.layout_hash, state.layout_dim)
+            .with_context(|| format!("loading {}", path.display()))?;
+        let mut ppo = Ppo::new(state.config, state.arch.obs_dim as usize, state.arch.act_dim as usize, 0, state.total_timesteps, device)?;
+        if ppo.arch != state.arch {
+            bail!("{}: architecture in the file does not rebuild from its config", path.display());
+        }
+        let net: BTreeMap<String, tch::Tensor> =
+            tensors.iter().filter_map(|(k, v)| k.strip_prefix("net/").map(|k| (k.to_string(), v.shallow_clone()))).collect();
+        copy_into_var_store(path, &net, &mut ppo.vs)?;
+        let optim: BTreeMap<String, tch::Tensor> =
+            tensors.iter().filter_map(|(k, v)| k.strip_prefix("optim/").map(|k| (k.to_string(), v.to_device(device)))).collect();
+        ppo.optimizer.load_state_tensors(&optim).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        ppo.counters = state.counters;
+        ppo.rng = LearnerRng::from_state(&state.rng).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        ppo.obs_norm = state.obs_norm;
+        ppo.reward_norm = state.reward_norm;
+        Ok(ppo)
+    }
+}

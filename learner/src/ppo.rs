@@ -1,0 +1,330 @@
+//! PPO (thesis eqs. 2.4-2.5) on libtorch: the agent (policy, value net, optimizer, counters,
+//! random numbers, normalizers) and its update, written to read like CleanRL's
+//! `ppo_continuous_action.py` and to compute what Stable-Baselines3's `PPO.train` computes.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use crate::buffer::{explained_variance, RolloutBuffer};
+use crate::config::PpoConfig;
+use crate::gae::compute_gae;
+use crate::normalize::{ObsNormalizer, RewardNormalizer};
+use crate::optim::{clip_grad_norm, Adam};
+use crate::rng::LearnerRng;
+use pnp_common::nets::{ActorCriticArch, GaussianPolicy, ValueNet};
+
+/// One minibatch as tensors. shapes: `obs [B, obs_dim]`, `actions [B, act_dim]`, the rest `[B]`.
+pub struct Minibatch {
+    pub obs: Tensor,
+    pub actions: Tensor,
+    pub old_log_prob: Tensor,
+    pub advantages: Tensor,
+    pub returns: Tensor,
+    pub old_values: Tensor,
+}
+
+/// The loss terms of one minibatch (scalars). `loss` carries the gradient; the others are for
+/// diagnostics (and parity checks).
+pub struct LossTerms {
+    /// policy_loss + ent_coef * entropy_loss + vf_coef * value_loss
+    pub loss: Tensor,
+    /// -E[min(r A, clip(r, 1 - eps, 1 + eps) A)] (eq. 2.5, negated to minimize).
+    pub policy_loss: Tensor,
+    /// E[(R - V)^2], with V clipped around V_old when `clip_coef_vf` is set.
+    pub value_loss: Tensor,
+    /// -E[entropy].
+    pub entropy_loss: Tensor,
+    /// E[(r - 1) - log r], the low-variance KL estimator (no gradient).
+    pub approx_kl: Tensor,
+    /// Fraction of samples with |r - 1| > eps (no gradient).
+    pub clip_fraction: Tensor,
+}
+
+/// The PPO losses of one minibatch, as Stable-Baselines3's `PPO.train` computes them.
+pub fn ppo_losses(policy: &GaussianPolicy, value: &ValueNet, mb: &Minibatch, cfg: &PpoConfig) -> LossTerms {
+    let (new_log_prob, entropy) = policy.evaluate_actions(&mb.obs, &mb.actions);
+    let new_values = value.forward(&mb.obs);
+
+    let mut advantages = mb.advantages.shallow_clone();
+    if cfg.norm_adv && advantages.size()[0] > 1 {
+        // Unbiased std, as torch's `std()` (and Stable-Baselines3) uses.
+        advantages = (&advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8);
+    }
+
+    // r_t(theta) = pi_theta(a|s) / pi_theta_old(a|s) (eq. 2.4)
+    let log_ratio = &new_log_prob - &mb.old_log_prob;
+    let ratio = log_ratio.exp();
+
+    // Clipped surrogate (eq. 2.5)
+    let pg_loss1 = &advantages * &ratio;
+    let pg_loss2 = &advantages * ratio.clamp(1.0 - cfg.clip_coef, 1.0 + cfg.clip_coef);
+    let policy_loss = -pg_loss1.min_other(&pg_loss2).mean(Kind::Float);
+
+    let values_pred = match cfg.clip_coef_vf {
+        None => new_values,
+        Some(c) => &mb.old_values + (&new_values - &mb.old_values).clamp(-c, c),
+    };
+    let value_loss = (&mb.returns - &values_pred).square().mean(Kind::Float);
+    let entropy_loss = -entropy.mean(Kind::Float);
+
+    let loss = &policy_loss + cfg.ent_coef * &entropy_loss + cfg.vf_coef * &value_loss;
+
+    let (approx_kl, clip_fraction) = tch::no_grad(|| {
+        let approx_kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float);
+        let clip_fraction = (&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).mean(Kind::Float);
+        (approx_kl, clip_fraction)
+    });
+    LossTerms { loss, policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction }
+}
+
+/// Diagnostics of one update (means over the minibatches applied, as Stable-Baselines3 logs).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    /// Mean entropy of the policy (positive; `-entropy_loss`).
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_fraction: f64,
+    /// Of the rollout's value predictions against its returns.
+    pub explained_variance: f64,
+    /// Mean of exp(log_std).
+    pub action_std: f64,
+    pub learning_rate: f64,
+    /// Minibatch samples pushed through a gradient step per second of update time.
+    pub samples_per_s: f64,
+    pub epochs_done: usize,
+    pub minibatches_done: usize,
+    /// Whether `target_kl` stopped the update early.
+    pub stopped_by_target_kl: bool,
+    pub update_seconds: f64,
+}
+
+/// What the agent has done, for schedules, logs and resume.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Environment steps collected (all envs).
+    pub num_timesteps: u64,
+    pub num_updates: u64,
+    /// Incremented at every update; rollouts are tagged with it.
+    pub policy_version: u64,
+}
+
+/// Policy, value net, Adam, random numbers and optional normalizers.
+pub struct Ppo {
+    pub config: PpoConfig,
+    pub arch: ActorCriticArch,
+    pub device: Device,
+    /// Variables under `pi/` (policy) and `vf/` (value net).
+    pub vs: nn::VarStore,
+    pub policy: GaussianPolicy,
+    pub value: ValueNet,
+    pub optimizer: Adam,
+    pub rng: LearnerRng,
+    pub obs_norm: Option<ObsNormalizer>,
+    pub reward_norm: Option<RewardNormalizer>,
+    pub counters: Counters,
+    /// The training length the learning-rate schedule spans, environment steps.
+    pub total_timesteps: u64,
+}
+
+impl Ppo {
+    /// A fresh agent. Weights come from tch's generator seeded with `seed`; everything drawn
+    /// later (action noise, minibatch order) from the agent's own [`LearnerRng`].
+    pub fn new(config: PpoConfig, obs_dim: usize, act_dim: usize, seed: u64, total_timesteps: u64, device: Device) -> anyhow::Result<Self> {
+        config.validate().map_err(anyhow::Error::msg)?;
+        tch::manual_seed(seed as i64);
+        let arch = config.net.arch(obs_dim, act_dim);
+        let vs = nn::VarStore::new(device);
+        let policy = GaussianPolicy::new(&(vs.root() / "pi"), &arch);
+        let value = ValueNet::new(&(vs.root() / "vf"), &arch);
+        let optimizer = Adam::new(&vs, 0.9, 0.999, config.adam_eps);
+        let obs_norm = config.normalize_obs.then(|| ObsNormalizer::new(obs_dim));
+        let reward_norm = config.normalize_reward.then(|| RewardNormalizer::new(config.num_envs, config.gamma));
+        Ok(Self {
+            config,
+            arch,
+            device,
+            vs,
+            policy,
+            value,
+            optimizer,
+            rng: LearnerRng::seed_from_u64(seed ^ 0x5EED_0F_AC70),
+            obs_norm,
+            reward_norm,
+            counters: Counters::default(),
+            total_timesteps,
+        })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.arch.obs_dim as usize
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.arch.act_dim as usize
+    }
+
+    fn tensor(&self, data: &[f32], rows: usize) -> Tensor {
+        Tensor::from_slice(data).view([rows as i64, -1]).to_device(self.device)
+    }
+
+    fn to_vec(t: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(t.to_device(Device::Cpu).flatten(0, -1)).expect("f32 tensor")
+    }
+
+    /// Applies observation normalization (if on) in place, updating its statistics when
+    /// `update` is set.
+    pub fn normalize_obs(&mut self, obs: &mut [f32], update: bool) {
+        if let Some(n) = &mut self.obs_norm {
+            if update {
+                n.rms.update(obs);
+            }
+            n.normalize(obs);
+        }
+    }
+
+    /// Samples actions for a batch of (already normalized) observations:
+    /// `(actions [n, act_dim], log_probs [n], values [n])`.
+    pub fn act(&mut self, obs: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let n = obs.len() / self.obs_dim();
+        let noise = self.rng.normals(n * self.act_dim());
+        tch::no_grad(|| {
+            let o = self.tensor(obs, n);
+            let z = self.tensor(&noise, n);
+            let (a, lp) = self.policy.sample_with_noise(&o, &z);
+            let v = self.value.forward(&o);
+            (Self::to_vec(&a), Self::to_vec(&lp), Self::to_vec(&v))
+        })
+    }
+
+    /// The mean action mu(s), for deterministic evaluation. shape: `[n, act_dim]`.
+    pub fn act_deterministic(&self, obs: &[f32]) -> Vec<f32> {
+        let n = obs.len() / self.obs_dim();
+        tch::no_grad(|| Self::to_vec(&self.policy.mean(&self.tensor(obs, n))))
+    }
+
+    /// V(s). shape: `[n]`.
+    pub fn predict_values(&self, obs: &[f32]) -> Vec<f32> {
+        let n = obs.len() / self.obs_dim();
+        if n == 0 {
+            return vec![];
+        }
+        tch::no_grad(|| Self::to_vec(&self.value.forward(&self.tensor(obs, n))))
+    }
+
+    /// log pi(a|s) under the current policy. shape: `[n]`.
+    pub fn log_prob(&self, obs: &[f32], actions: &[f32]) -> Vec<f32> {
+        let n = obs.len() / self.obs_dim();
+        tch::no_grad(|| {
+            let (lp, _) = self.policy.evaluate_actions(&self.tensor(obs, n), &self.tensor(actions, n));
+            Self::to_vec(&lp)
+        })
+    }
+
+    /// Fills `buf.advantages` and `buf.returns` by GAE; truncated steps bootstrap from V of
+    /// their final observation, terminated ones do not.
+    pub fn compute_advantages(&self, buf: &mut RolloutBuffer) {
+        let od = buf.obs_dim;
+        let truncated_idx: Vec<usize> = (0..buf.len()).filter(|&i| buf.truncated[i] && !buf.terminated[i]).collect();
+        let final_obs: Vec<f32> = truncated_idx.iter().flat_map(|&i| buf.next_obs[i * od..(i + 1) * od].iter().copied()).collect();
+        let final_values = self.predict_values(&final_obs);
+        let mut truncation_values = vec![0f32; buf.len()];
+        for (k, &i) in truncated_idx.iter().enumerate() {
+            truncation_values[i] = final_values[k];
+        }
+        let last_values = self.predict_values(&buf.last_obs);
+        let (adv, ret) = compute_gae(
+            buf.num_envs,
+            &buf.rewards,
+            &buf.values,
+            &buf.terminated,
+            &buf.truncated,
+            &truncation_values,
+            &last_values,
+            self.config.gamma as f32,
+            self.config.gae_lambda as f32,
+        );
+        buf.advantages = adv;
+        buf.returns = ret;
+    }
+
+    /// The current learning rate from the schedule.
+    pub fn learning_rate(&self) -> f64 {
+        let progress = if self.total_timesteps == 0 { 0.0 } else { self.counters.num_timesteps as f64 / self.total_timesteps as f64 };
+        self.config.learning_rate.value(progress)
+    }
+
+    /// One PPO update on a full rollout whose advantages are computed: `update_epochs` passes
+    /// over shuffled minibatches, stopping early per `target_kl`.
+    pub fn update(&mut self, buf: &RolloutBuffer) -> UpdateStats {
+        let start = Instant::now();
+        let cfg = self.config.clone();
+        let n = buf.len();
+        let lr = self.learning_rate();
+        let b_obs = self.tensor(&buf.obs, n);
+        let b_actions = self.tensor(&buf.actions, n);
+        let b_log_probs = Tensor::from_slice(&buf.log_probs).to_device(self.device);
+        let b_advantages = Tensor::from_slice(&buf.advantages).to_device(self.device);
+        let b_returns = Tensor::from_slice(&buf.returns).to_device(self.device);
+        let b_values = Tensor::from_slice(&buf.values).to_device(self.device);
+        let mb_size = cfg.minibatch_size();
+
+        let (mut pg, mut vl, mut ent, mut kl, mut cf) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut stopped = false;
+        let mut epochs_done = 0;
+        'epochs: for _epoch in 0..cfg.update_epochs {
+            let perm = self.rng.permutation(n);
+            for chunk in perm.chunks(mb_size) {
+                let idx = Tensor::from_slice(chunk).to_device(self.device);
+                let mb = Minibatch {
+                    obs: b_obs.index_select(0, &idx),
+                    actions: b_actions.index_select(0, &idx),
+                    old_log_prob: b_log_probs.index_select(0, &idx),
+                    advantages: b_advantages.index_select(0, &idx),
+                    returns: b_returns.index_select(0, &idx),
+                    old_values: b_values.index_select(0, &idx),
+                };
+                let terms = ppo_losses(&self.policy, &self.value, &mb, &cfg);
+                let approx_kl = terms.approx_kl.double_value(&[]);
+                if let Some(target_kl) = cfg.target_kl
+                    && approx_kl > 1.5 * target_kl
+                {
+                    stopped = true;
+                    break 'epochs;
+                }
+                self.optimizer.zero_grad();
+                terms.loss.backward();
+                clip_grad_norm(self.optimizer.params(), cfg.max_grad_norm);
+                self.optimizer.step(lr);
+                pg.push(terms.policy_loss.double_value(&[]));
+                vl.push(terms.value_loss.double_value(&[]));
+                ent.push(-terms.entropy_loss.double_value(&[]));
+                kl.push(approx_kl);
+                cf.push(terms.clip_fraction.double_value(&[]));
+            }
+            epochs_done += 1;
+        }
+        self.counters.num_updates += 1;
+        self.counters.policy_version += 1;
+        let secs = start.elapsed().as_secs_f64();
+        let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+        UpdateStats {
+            policy_loss: mean(&pg),
+            value_loss: mean(&vl),
+            entropy: mean(&ent),
+            approx_kl: mean(&kl),
+            clip_fraction: mean(&cf),
+            explained_variance: explained_variance(&buf.values, &buf.returns),
+            action_std: tch::no_grad(|| self.policy.log_std.exp().mean(Kind::Float).double_value(&[])),
+            learning_rate: lr,
+            samples_per_s: (pg.len() * mb_size) as f64 / secs,
+            epochs_done,
+            minibatches_done: pg.len(),
+            stopped_by_target_kl: stopped,
+            update_seconds: secs,
+        }
+    }
+}

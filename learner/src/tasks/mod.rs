@@ -1,0 +1,4 @@
+//! Small tasks with known answers, for learning tests and benchmarks.
+
+pub mod pendulum;
+pub mod reach;

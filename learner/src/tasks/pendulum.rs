@@ -1,0 +1,75 @@
+//! Gymnasium's `Pendulum-v1`, transcribed (checked against gymnasium step by step in
+//! `learner/parity/pendulum_dynamics.py`, test `pendulum_matches_gymnasium`).
+//!
+//! State: angle theta (rad, 0 upright) and angular velocity (rad/s). Observation:
+//! `[cos theta, sin theta, theta_dot]`. Action: torque, the policy's [-1, 1] scaled to
+//! [-2, 2] N m. Reward: -(angle_normalize(theta)^2 + 0.1 theta_dot^2 + 0.001 u^2). 200 steps,
+//! truncated; never terminated.
+
+use rand::Rng;
+
+use crate::env::{Env, StepOutcome};
+use crate::rng::LearnerRng;
+
+pub const MAX_SPEED: f32 = 8.0;
+pub const MAX_TORQUE: f32 = 2.0;
+pub const DT: f32 = 0.05;
+pub const G: f32 = 10.0;
+pub const M: f32 = 1.0;
+pub const L: f32 = 1.0;
+pub const HORIZON: usize = 200;
+
+#[derive(Debug, Clone, Default)]
+pub struct Pendulum {
+    pub theta: f32,
+    pub theta_dot: f32,
+    t: usize,
+}
+
+fn angle_normalize(x: f32) -> f32 {
+    let pi = std::f32::consts::PI;
+    (x + pi).rem_euclid(2.0 * pi) - pi
+}
+
+impl Pendulum {
+    pub fn observe(&self) -> Vec<f32> {
+        vec![self.theta.cos(), self.theta.sin(), self.theta_dot]
+    }
+
+    /// One step with torque `u` in N m (clipped to +-2): gymnasium's semi-implicit Euler.
+    /// Returns the reward of the step.
+    pub fn step_torque(&mut self, u: f32) -> f32 {
+        let u = u.clamp(-MAX_TORQUE, MAX_TORQUE);
+        let (th, thdot) = (self.theta, self.theta_dot);
+        let cost = angle_normalize(th).powi(2) + 0.1 * thdot * thdot + 0.001 * u * u;
+        let mut newthdot = thdot + (3.0 * G / (2.0 * L) * th.sin() + 3.0 / (M * L * L) * u) * DT;
+        newthdot = newthdot.clamp(-MAX_SPEED, MAX_SPEED);
+        self.theta = th + newthdot * DT;
+        self.theta_dot = newthdot;
+        -cost
+    }
+}
+
+impl Env for Pendulum {
+    fn obs_dim(&self) -> usize {
+        3
+    }
+
+    fn act_dim(&self) -> usize {
+        1
+    }
+
+    fn reset(&mut self, rng: &mut LearnerRng) -> Vec<f32> {
+        let pi = std::f32::consts::PI;
+        self.theta = rng.0.random_range(-pi..pi);
+        self.theta_dot = rng.0.random_range(-1.0..1.0);
+        self.t = 0;
+        self.observe()
+    }
+
+    fn step(&mut self, action: &[f32]) -> StepOutcome {
+        let reward = self.step_torque(action[0].clamp(-1.0, 1.0) * MAX_TORQUE);
+        self.t += 1;
+        StepOutcome { obs: self.observe(), reward, terminated: false, truncated: self.t >= HORIZON, success: false }
+    }
+}

@@ -1,0 +1,132 @@
+//! A small continuous reaching task with a known optimal controller.
+//!
+//! A point moves in the plane toward a target. Observation (4 values): `[x, y, dx, dy]`, the
+//! point's position and the error `target - position` (the same kind of error feature as the
+//! thesis's `e_pick`). Action (2 values in [-1, 1]): a velocity command; the point moves by
+//! `gain * max_step_m * clip(a)` per step, plus an optional constant `drift_m` (the "changed
+//! dynamics" of the transfer benchmark). Reward: the negative distance to the target after the
+//! move, in metres. Episodes last `horizon` steps (truncated, never terminated), so the best a
+//! policy can do is go straight to the target and stay there. Success: final distance under
+//! `success_radius_m`.
+
+use rand::Rng;
+
+use crate::env::{Env, StepOutcome};
+use crate::rng::LearnerRng;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReachConfig {
+    /// Half-width of the square the start and target are drawn from, metres.
+    pub arena_half_m: f32,
+    /// Largest move per step at `gain = 1`, metres.
+    pub max_step_m: f32,
+    /// Multiplies every commanded move (1 in the nominal task).
+    pub gain: f32,
+    /// Added to every move, metres per step (zero in the nominal task).
+    pub drift_m: [f32; 2],
+    pub horizon: usize,
+    pub success_radius_m: f32,
+}
+
+impl Default for ReachConfig {
+    fn default() -> Self {
+        Self { arena_half_m: 1.0, max_step_m: 0.1, gain: 1.0, drift_m: [0.0, 0.0], horizon: 40, success_radius_m: 0.05 }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Reach {
+    pub cfg: ReachConfig,
+    pos: [f32; 2],
+    target: [f32; 2],
+    t: usize,
+}
+
+impl Reach {
+    pub fn new(cfg: ReachConfig) -> Self {
+        Self { cfg, pos: [0.0; 2], target: [0.0; 2], t: 0 }
+    }
+
+    pub fn observe(pos: [f32; 2], target: [f32; 2]) -> Vec<f32> {
+        vec![pos[0], pos[1], target[0] - pos[0], target[1] - pos[1]]
+    }
+
+    /// The true reward of being in the state with observation `obs`: minus the distance, metres.
+    pub fn true_reward(obs: &[f32]) -> f32 {
+        -(obs[2] * obs[2] + obs[3] * obs[3]).sqrt()
+    }
+
+    /// The optimal controller in the nominal dynamics: full speed toward the target, stopping on
+    /// it (a deadbeat step when closer than one move).
+    pub fn expert_action(&self, obs: &[f32]) -> Vec<f32> {
+        let step = self.cfg.max_step_m * self.cfg.gain;
+        let (dx, dy) = (obs[2] - self.cfg.drift_m[0], obs[3] - self.cfg.drift_m[1]);
+        let d = (dx * dx + dy * dy).sqrt();
+        let scale = if d > step { 1.0 / d } else { 1.0 / step };
+        vec![(dx * scale).clamp(-1.0, 1.0), (dy * scale).clamp(-1.0, 1.0)]
+    }
+
+    /// A random state's observation (start and target uniform in the arena): for held-out
+    /// reward-correlation checks.
+    pub fn random_obs(&self, rng: &mut LearnerRng) -> Vec<f32> {
+        let h = self.cfg.arena_half_m;
+        let pos = [rng.0.random_range(-h..h), rng.0.random_range(-h..h)];
+        let target = [rng.0.random_range(-h..h), rng.0.random_range(-h..h)];
+        Self::observe(pos, target)
+    }
+
+    fn distance(&self) -> f32 {
+        ((self.target[0] - self.pos[0]).powi(2) + (self.target[1] - self.pos[1]).powi(2)).sqrt()
+    }
+}
+
+impl Env for Reach {
+    fn obs_dim(&self) -> usize {
+        4
+    }
+
+    fn act_dim(&self) -> usize {
+        2
+    }
+
+    fn reset(&mut self, rng: &mut LearnerRng) -> Vec<f32> {
+        let h = self.cfg.arena_half_m;
+        self.pos = [rng.0.random_range(-h..h), rng.0.random_range(-h..h)];
+        self.target = [rng.0.random_range(-h..h), rng.0.random_range(-h..h)];
+        self.t = 0;
+        Self::observe(self.pos, self.target)
+    }
+
+    fn step(&mut self, action: &[f32]) -> StepOutcome {
+        let s = self.cfg.max_step_m * self.cfg.gain;
+        for i in 0..2 {
+            let a = action[i].clamp(-1.0, 1.0);
+            let h = self.cfg.arena_half_m * 1.5;
+            self.pos[i] = (self.pos[i] + s * a + self.cfg.drift_m[i]).clamp(-h, h);
+        }
+        self.t += 1;
+        let dist = self.distance();
+        StepOutcome {
+            obs: Self::observe(self.pos, self.target),
+            reward: -dist,
+            terminated: false,
+            truncated: self.t >= self.cfg.horizon,
+            success: dist < self.cfg.success_radius_m,
+        }
+    }
+}
+
+/// The PPO settings the reaching tests and benchmarks use: small nets, 8 envs x 256 steps.
+pub fn ppo_config() -> crate::PpoConfig {
+    crate::PpoConfig {
+        learning_rate: crate::Schedule::Constant(1e-3),
+        num_steps: 256,
+        num_envs: 8,
+        num_minibatches: 8,
+        update_epochs: 10,
+        gamma: 0.95,
+        gae_lambda: 0.95,
+        net: crate::NetConfig { pi_hidden: vec![64, 64], vf_hidden: vec![64, 64], log_std_init: -0.5, ..Default::default() },
+        ..crate::PpoConfig::default()
+    }
+}
