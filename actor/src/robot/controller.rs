@@ -213,11 +213,20 @@ pub struct DriveConfig {
     /// Skip further iterations once the pose error is below this, m (and the same number in
     /// rad for rotation).
     pub tolerance: f64,
+    /// Weight of rotation error against position error in the least squares, m per rad. Only
+    /// matters when the setpoint is out of reach: a high weight keeps the tool down and gives
+    /// up position instead of tilting the tool to get closer.
+    pub rotation_weight_m_per_rad: f64,
 }
 
 impl Default for DriveConfig {
     fn default() -> Self {
-        DriveConfig { ik_iterations_per_step: 2, damping: 1e-3, tolerance: 1e-7 }
+        DriveConfig {
+            ik_iterations_per_step: 2,
+            damping: 1e-3,
+            tolerance: 1e-7,
+            rotation_weight_m_per_rad: 10.0,
+        }
     }
 }
 
@@ -286,34 +295,58 @@ impl ArmDrive {
         let q_start = self.q;
         let mut q = q_start;
         let tol = self.config.tolerance;
+        let w = self.config.rotation_weight_m_per_rad;
+        let cost = |e: &Vector6<f64>| {
+            e.fixed_rows::<3>(0).norm_squared() + w * w * e.fixed_rows::<3>(3).norm_squared()
+        };
+        let max_speed = *self.arm.max_speeds_rad_s();
+        let (mut pose, mut jac) = self.arm.fk_jacobian(&q);
+        let mut err: Vector6<f64> = pose_error(&self.setpoint_pose, &pose);
+        let mut damping = self.config.damping;
         for _ in 0..self.config.ik_iterations_per_step {
-            let (pose, jac) = self.arm.fk_jacobian(&q);
-            let err: Vector6<f64> = pose_error(&self.setpoint_pose, &pose);
             if err.fixed_rows::<3>(0).norm() <= tol && err.fixed_rows::<3>(3).norm() <= tol {
                 break;
             }
-            let dq = self.arm.dls_step(&q, &jac, &err, self.config.damping, f64::INFINITY);
+            let dq = self.arm.dls_step(&q, &jac, &err, damping, f64::INFINITY, w);
+            // Scale the step so the change since the start of this physics step stays within
+            // max_speed * dt for every joint (uniform scaling keeps the step's direction).
+            let mut scale: f64 = 1.0;
             for i in 0..NUM_JOINTS {
-                q[i] += dq[i];
+                let allowed = max_speed[i] * dt_s;
+                let from_start = q[i] - q_start[i];
+                let next = from_start + dq[i];
+                if next.abs() > allowed {
+                    let room = if dq[i] > 0.0 { allowed - from_start } else { allowed + from_start };
+                    scale = scale.min((room / dq[i].abs()).max(0.0));
+                }
             }
-            self.arm.clamp_to_limits(&mut q);
+            let mut q_new = q;
+            for i in 0..NUM_JOINTS {
+                q_new[i] += dq[i] * scale;
+            }
+            self.arm.clamp_to_limits(&mut q_new);
+            let (pose_new, jac_new) = self.arm.fk_jacobian(&q_new);
+            let err_new = pose_error(&self.setpoint_pose, &pose_new);
+            // Levenberg-Marquardt guard: never take a step that makes the pose worse (near the
+            // stretched-arm singularity an undamped step can flip the elbow or tilt the tool).
+            if cost(&err_new) < cost(&err) {
+                q = q_new;
+                pose = pose_new;
+                jac = jac_new;
+                err = err_new;
+            } else {
+                damping *= 10.0;
+            }
         }
-        let max_speed = self.arm.max_speeds_rad_s();
-        let mut scale: f64 = 1.0;
         for i in 0..NUM_JOINTS {
-            let dq = (q[i] - q_start[i]).abs();
+            // Guard against rounding past the speed limit.
             let allowed = max_speed[i] * dt_s;
-            if dq > allowed {
-                scale = scale.min(allowed / dq);
-            }
-        }
-        for i in 0..NUM_JOINTS {
-            let dq = (q[i] - q_start[i]) * scale;
-            q[i] = q_start[i] + dq;
-            self.joint_velocity_rad_s[i] = dq / dt_s;
+            q[i] = q[i].clamp(q_start[i] - allowed, q_start[i] + allowed);
+            self.joint_velocity_rad_s[i] = (q[i] - q_start[i]) / dt_s;
         }
         self.q = q;
-        self.flange_pose = self.arm.fk(&q);
+        self.flange_pose = pose;
+        let _ = jac;
         q
     }
 
@@ -553,6 +586,57 @@ mod tests {
                 assert!(worst < 5e-4, "pallet {i} waypoint {w:?}: tracking {worst}");
             }
         }
+    }
+
+    /// An unreachable setpoint (2.0 m above the far place, WORKCELL.md's "approach the place")
+    /// leaves the arm stretched as close as it gets, finite and within limits, and it recovers
+    /// exactly once the target is reachable again.
+    #[test]
+    fn drive_survives_an_unreachable_target() {
+        let mut d = drive();
+        let far = place_target(3);
+        d.set_target(Vector3::new(far.x, far.y, 2.0), 0.0);
+        for _ in 0..(4.0 / DT) as usize {
+            let q = d.step(DT);
+            assert!(q.iter().all(|v| v.is_finite()) && d.arm().within_limits(&q));
+        }
+        let (ep, _) = d.tracking_error();
+        // Max tool-down height there is about 1.716 m. The least-squares compromise, with
+        // rotation weighted 10 m/rad, keeps the tool down and gives up about 0.12 m of
+        // position (mostly xy, toward the base).
+        assert!(ep > 0.05 && ep < 0.3, "tracking error {ep}");
+        assert!(tool_tilt_rad(&d.flange_pose()) < 1e-3, "tilt {}", tool_tilt_rad(&d.flange_pose()));
+        let reachable = far + Vector3::new(0.0, 0.0, 0.3);
+        d.set_target(reachable, 0.0);
+        for _ in 0..(4.0 / DT) as usize {
+            d.step(DT);
+        }
+        let err = (d.flange_pose().translation.vector - reachable).norm();
+        assert!(err < 1e-6, "after recovery: {err} m");
+        assert!(tool_tilt_rad(&d.flange_pose()) < 1e-6);
+    }
+
+    /// Lowest point of the elbow, forearm and wrist capsules above the flange, tool down
+    /// at every grip and place target: the arm must clear the pallet it handles.
+    #[test]
+    fn link_capsules_stay_above_the_flange_at_grip_poses() {
+        let arm = Arm::default_m20id25();
+        let opts = IkOptions::default();
+        let mut lowest = f64::INFINITY;
+        for i in 0..20 {
+            for p in [pick_target(i), place_target(i)] {
+                let sol = arm.ik_tool_down(&p, 0.0, &opts).unwrap();
+                let frames = arm.joint_frames(&sol.q);
+                for c in arm.link_capsules().iter().filter(|c| c.frame_index >= 2 && c.name != "flange") {
+                    let f = &frames[c.frame_index];
+                    let z = (f * c.a).z.min((f * c.b).z) - c.radius_m - p.z;
+                    lowest = lowest.min(z);
+                }
+            }
+        }
+        println!("lowest link capsule point above the flange at grip poses: {lowest:.4} m");
+        // The wrist housing (radius 0.07 around J5, 0.084 above the flange) is the lowest.
+        assert!(lowest > 0.0 && lowest < 0.05, "{lowest}");
     }
 
     #[test]

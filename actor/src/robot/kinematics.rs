@@ -379,7 +379,8 @@ impl Arm {
         self.fk_jacobian(q).1
     }
 
-    /// One damped-least-squares step `dq = J^T (J J^T + lambda^2 I)^-1 e`, with joints that sit
+    /// One damped-least-squares step `dq = J^T (J J^T + lambda^2 I)^-1 e`, on the rotation rows
+    /// scaled by `rotation_weight_m_per_rad` (in J and e alike), with joints that sit
     /// at a limit and would be pushed past it taken out of the solve, and the whole step scaled
     /// so no joint moves more than `max_step_rad`. Returns the step (not yet applied).
     pub fn dls_step(
@@ -389,8 +390,13 @@ impl Arm {
         error: &Vector6<f64>,
         damping: f64,
         max_step_rad: f64,
+        rotation_weight_m_per_rad: f64,
     ) -> JointVector {
         let mut jac = *jac;
+        let mut error = *error;
+        jac.fixed_rows_mut::<3>(3).scale_mut(rotation_weight_m_per_rad);
+        error.fixed_rows_mut::<3>(3).scale_mut(rotation_weight_m_per_rad);
+        let error = &error;
         let mut dq = Vector6::zeros();
         // At most two passes: solve, freeze joints pinned at a limit, solve again.
         for pass in 0..2 {
@@ -501,7 +507,7 @@ impl Arm {
                 return Ok(best);
             }
             iterations += 1;
-            let dq = self.dls_step(&q, &jac, &err, damping, opts.max_step_rad);
+            let dq = self.dls_step(&q, &jac, &err, damping, opts.max_step_rad, 1.0);
             let mut q_new = q;
             for i in 0..NUM_JOINTS {
                 q_new[i] += dq[i];
