@@ -1,1 +1,14 @@
-//! placeholder
+//! AIRL for pnp (thesis eqs. 2.21-2.23, 4.1.1): the discriminator D = exp(f) / (exp(f) + pi),
+//! reward nets per task phase, the generator replay buffer, diagnostics, the round loop with a
+//! PPO generator, and full-resume checkpoints. Checked against imitation 1.0.1.
+
+pub mod airl;
+pub mod checkpoint;
+pub mod demos;
+pub mod rounds;
+pub mod trainer;
+pub mod transitions;
+
+pub use airl::{DiscStats, GeneratorReward};
+pub use trainer::{Airl, AirlConfig};
+pub use transitions::{ReplayBuffer, Transitions};

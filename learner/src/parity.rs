@@ -50,3 +50,49 @@ pub fn run_script(script: &str, args: &[&str]) -> anyhow::Result<String> {
     }
     Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
+
+/// Largest `|ours - theirs| / max(1, |theirs|)` over all entries, with the flat index where it
+/// occurs. Shapes must agree in element count.
+pub fn max_scaled_diff(ours: &tch::Tensor, theirs: &tch::Tensor) -> (f64, usize) {
+    let a: Vec<f64> = Vec::<f64>::try_from(ours.to_kind(tch::Kind::Double).flatten(0, -1)).expect("f64");
+    let b: Vec<f64> = Vec::<f64>::try_from(theirs.to_kind(tch::Kind::Double).flatten(0, -1)).expect("f64");
+    assert_eq!(a.len(), b.len(), "element counts differ: ours {:?}, theirs {:?}", ours.size(), theirs.size());
+    let mut worst = (0.0, 0);
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        let d = (x - y).abs() / y.abs().max(1.0);
+        if !(d <= worst.0) {
+            worst = (d, i);
+        }
+    }
+    worst
+}
+
+/// Collects every mismatch beyond `tol` (see [`max_scaled_diff`]) as a line naming the
+/// quantity; empty when all match.
+#[derive(Default)]
+pub struct ParityReport {
+    pub lines: Vec<String>,
+    pub failures: usize,
+}
+
+impl ParityReport {
+    pub fn check(&mut self, name: &str, ours: &tch::Tensor, theirs: &tch::Tensor, tol: f64) {
+        let (d, i) = max_scaled_diff(ours, theirs);
+        let ok = d <= tol;
+        if !ok {
+            self.failures += 1;
+        }
+        self.lines.push(format!("{} {name}: max scaled diff {d:.2e} at {i}", if ok { "ok  " } else { "FAIL" }));
+    }
+
+    pub fn check_scalar(&mut self, name: &str, ours: f64, theirs: f64, tol: f64) {
+        self.check(name, &tch::Tensor::from_slice(&[ours]), &tch::Tensor::from_slice(&[theirs]), tol);
+    }
+
+    /// Panics listing every line when anything failed; prints the lines otherwise.
+    pub fn finish(&self, what: &str) {
+        let text = self.lines.join("\n");
+        assert!(self.failures == 0, "{what}: {} mismatch(es) against the reference:\n{text}", self.failures);
+        println!("{what}:\n{text}");
+    }
+}

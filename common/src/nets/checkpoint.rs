@@ -16,6 +16,12 @@ use tch::{nn, Kind, Tensor};
 
 use crate::layout::{LayoutMismatch, ObsLayout};
 
+/// Reads a whole file of tensors written by [`encode_tensors`] (or by the parity scripts).
+pub fn read_tensor_file(path: &Path) -> Result<(BTreeMap<String, Tensor>, HashMap<String, String>), NetFileError> {
+    let bytes = std::fs::read(path).map_err(|source| NetFileError::Io { path: path.into(), source })?;
+    decode_tensors(path, &bytes)
+}
+
 /// The format version written by this code; files of another version are refused.
 pub const NET_FILE_VERSION: u32 = 1;
 const FORMAT_TAG: &str = "pnp-net";

@@ -41,7 +41,8 @@ pub struct RewardNetArch {
     pub activation: Activation,
     /// gamma in eq. 2.22 (imitation's `discount_factor`, default 0.99).
     pub gamma: f64,
-    /// A [`RunningNorm`] on g's input (imitation's `normalize_input_layer`).
+    /// A [`RunningNorm`] on the input of g and one on the input of h (imitation's
+    /// `normalize_input_layer=RunningNorm`, which reaches both nets).
     pub normalize_input: bool,
 }
 
@@ -81,13 +82,15 @@ impl RewardNetArch {
     }
 }
 
-/// A reward net on its own var store path: `g/*`, `h/*` (shaped only), `norm/*` (if any).
+/// A reward net on its own var store path: `g/*`, `h/*` (shaped only), `g_norm/*`, `h_norm/*`
+/// (with input normalization).
 #[derive(Debug)]
 pub struct RewardNet {
     pub arch: RewardNetArch,
     pub g_net: Mlp,
+    pub g_norm: Option<RunningNorm>,
     pub h_net: Option<Mlp>,
-    pub norm: Option<RunningNorm>,
+    pub h_norm: Option<RunningNorm>,
 }
 
 impl RewardNet {
@@ -111,8 +114,9 @@ impl RewardNet {
                 Some(Mlp::new(&(path / "h"), h_arch, WeightInit::TorchDefault, WeightInit::TorchDefault))
             }
         };
-        let norm = arch.normalize_input.then(|| RunningNorm::new(&(path / "norm"), arch.g_in_dim()));
-        Self { arch, g_net, h_net, norm }
+        let g_norm = arch.normalize_input.then(|| RunningNorm::new(&(path / "g_norm"), arch.g_in_dim()));
+        let h_norm = (arch.normalize_input && h_net.is_some()).then(|| RunningNorm::new(&(path / "h_norm"), arch.obs_dim));
+        Self { arch, g_net, g_norm, h_net, h_norm }
     }
 
     fn g_input(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
@@ -123,26 +127,34 @@ impl RewardNet {
     /// shape: `obs [batch, obs_dim], actions [batch, act_dim] -> [batch]`.
     pub fn g(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         let x = self.g_input(obs, actions);
-        let x = match &self.norm {
+        let x = match &self.g_norm {
             Some(n) => n.normalize(&x),
             None => x,
         };
         self.g_net.forward(&x).squeeze_dim(-1)
     }
 
-    /// The potential h(s). shape: `[batch, obs_dim] -> [batch]`. Zero for a `basic` net.
+    /// The potential h(s), never updating normalization. shape: `[batch, obs_dim] -> [batch]`.
+    /// Zero for a `basic` net.
     pub fn h(&self, obs: &Tensor) -> Tensor {
         match &self.h_net {
-            Some(h) => h.forward(obs).squeeze_dim(-1),
+            Some(h) => {
+                let x = match &self.h_norm {
+                    Some(n) => n.normalize(obs),
+                    None => obs.shallow_clone(),
+                };
+                h.forward(&x).squeeze_dim(-1)
+            }
             None => obs.zeros_like().sum_dim_intlist(-1, false, tch::Kind::Float),
         }
     }
 
-    /// f(s, a, s', done) (eq. 2.22). `train` updates the input normalization first, as imitation
-    /// does while the discriminator trains. shapes: `obs, next_obs [batch, obs_dim]`,
-    /// `actions [batch, act_dim]`, `dones [batch]` (1.0 where s' is terminal) `-> [batch]`.
+    /// f(s, a, s', done) (eq. 2.22). With `train`, each input normalization first folds in the
+    /// batch it is about to see, in imitation's order (g's input, then s' and s for h).
+    /// shapes: `obs, next_obs [batch, obs_dim]`, `actions [batch, act_dim]`, `dones [batch]`
+    /// (1.0 where s' is terminal) `-> [batch]`.
     pub fn f(&mut self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor, train: bool) -> Tensor {
-        if train && let Some(n) = &mut self.norm {
+        if train && let Some(n) = &mut self.g_norm {
             let x = if self.arch.use_action { Tensor::cat(&[obs, actions], 1) } else { obs.shallow_clone() };
             n.update(&x);
         }
@@ -150,8 +162,16 @@ impl RewardNet {
         match self.arch.kind {
             RewardNetKind::Basic => g,
             RewardNetKind::Shaped => {
+                if train && let Some(n) = &mut self.h_norm {
+                    n.update(next_obs);
+                }
+                let h_next = self.h(next_obs);
+                if train && let Some(n) = &mut self.h_norm {
+                    n.update(obs);
+                }
+                let h_now = self.h(obs);
                 let not_done = dones.to_kind(tch::Kind::Float).neg() + 1.0;
-                g + self.arch.gamma * not_done * self.h(next_obs) - self.h(obs)
+                g + self.arch.gamma * not_done * h_next - h_now
             }
         }
     }

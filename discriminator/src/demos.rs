@@ -1,0 +1,26 @@
+//! Demonstrations from the reaching task's optimal controller.
+
+use crate::transitions::Transitions;
+use pnp_learner::env::Env;
+use pnp_learner::rng::LearnerRng;
+use pnp_learner::tasks::reach::Reach;
+
+/// `episodes` episodes of [`Reach::expert_action`], as transitions (`done` only on real
+/// termination, never on the time limit).
+pub fn reach_expert_demos(env: &mut Reach, episodes: usize, seed: u64) -> Transitions {
+    let mut rng = LearnerRng::seed_from_u64(seed);
+    let mut t = Transitions::new(env.obs_dim(), env.act_dim());
+    for _ in 0..episodes {
+        let mut obs = env.reset(&mut rng);
+        loop {
+            let a = env.expert_action(&obs);
+            let out = env.step(&a);
+            t.push(&obs, &a, &out.obs, out.terminated);
+            obs = out.obs;
+            if out.terminated || out.truncated {
+                break;
+            }
+        }
+    }
+    t
+}
