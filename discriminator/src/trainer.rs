@@ -75,6 +75,13 @@ pub struct PhaseDiscriminator {
     pub disc_steps: u64,
 }
 
+/// What one discriminator update saw and did.
+pub struct DiscUpdate {
+    pub stats: DiscStats,
+    /// shape: `[2 * demo_batch_size]`, expert rows first.
+    pub logits_expert_is_high: Tensor,
+}
+
 /// A log-probability function of the generator policy: `(obs [n*obs_dim], acts [n*act_dim]) ->
 /// log pi(a|s) [n]`.
 pub type LogProbFn<'a> = &'a dyn Fn(&[f32], &[f32]) -> Vec<f32>;
@@ -174,13 +181,13 @@ impl Airl {
             p.replay.sample(b, &mut rng)
         };
         self.rng = rng;
-        self.train_disc_on(phase, &expert, &generator, log_prob)
+        Ok(self.train_disc_on(phase, &expert, &generator, log_prob)?.stats)
     }
 
     /// One discriminator update on given samples (imitation's `train_disc(expert_samples=...,
     /// gen_samples=...)`): logits of the concatenated batch (expert first), BCE against
     /// `labels_expert_is_one`, one Adam step.
-    pub fn train_disc_on(&mut self, phase: &str, expert: &Transitions, generator: &Transitions, log_prob: LogProbFn) -> anyhow::Result<DiscStats> {
+    pub fn train_disc_on(&mut self, phase: &str, expert: &Transitions, generator: &Transitions, log_prob: LogProbFn) -> anyhow::Result<DiscUpdate> {
         if expert.len() != generator.len() {
             bail!("phase `{phase}`: discriminator batches must be balanced, got {} expert and {} generator transitions", expert.len(), generator.len());
         }
@@ -207,7 +214,8 @@ impl Airl {
         loss.backward();
         p.optimizer.step(lr);
         p.disc_steps += 1;
-        Ok(compute_train_stats(&logits, &labels_t, &loss))
+        let stats = compute_train_stats(&logits, &labels_t, &loss);
+        Ok(DiscUpdate { stats, logits_expert_is_high: logits.detach() })
     }
 
     /// The generator's training reward for transitions of `phase` (see [`GeneratorReward`]).

@@ -51,3 +51,19 @@ def die(msg):
 
 def meta_json(meta, key):
     return json.loads(meta[key])
+
+
+def imitation_reward_name(ours, kind, reward_hidden, potential_hidden):
+    """pnp reward-net name (`reward.g.1.weight`, `reward.h_norm.count`, ...) -> imitation's
+    BasicShapedRewardNet / BasicRewardNet state-dict key."""
+    m = re.fullmatch(r"reward\.(g|h)(_norm)?\.(\w+)\.?(\w+)?", ours)
+    if not m:
+        raise KeyError(ours)
+    net, norm, a, b = m.groups()
+    base = "mlp" if kind == "basic" else "_base.mlp"
+    prefix = base if net == "g" else "potential._potential_net"
+    if norm:
+        return f"{prefix}.normalize_input.{a}"
+    n_hidden = len(reward_hidden if net == "g" else potential_hidden)
+    layer = int(a)
+    return f"{prefix}.dense{layer}.{b}" if layer < n_hidden else f"{prefix}.dense_final.{b}"
