@@ -161,6 +161,22 @@ impl CartesianController {
         (self.position_m, self.phi_rad)
     }
 
+    /// Move the setpoint to (position, phi) with the given velocities (clamped to the limits),
+    /// keeping the target: used by [`ArmDrive`] when the arm cannot follow (out of reach,
+    /// working-range corner, joint speed), so the setpoint never runs away from the arm. The
+    /// velocity jumps to the arm's, by design: the arm is what moves.
+    pub fn hold_at(&mut self, position_m: Vector3<f64>, phi_rad: f64, velocity_m_s: Vector3<f64>, phi_rate_rad_s: f64) {
+        self.position_m = position_m;
+        let speed = velocity_m_s.norm();
+        self.velocity_m_s = if speed > self.limits.max_speed_m_s {
+            velocity_m_s * (self.limits.max_speed_m_s / speed)
+        } else {
+            velocity_m_s
+        };
+        self.phi_rad = phi_rad;
+        self.phi_rate_rad_s = phi_rate_rad_s.clamp(-self.limits.max_phi_rate_rad_s, self.limits.max_phi_rate_rad_s);
+    }
+
     /// True when the setpoint is within `tol_m` of the target position and `tol_rad` of the
     /// target phi.
     pub fn is_settled(&self, tol_m: f64, tol_rad: f64) -> bool {
@@ -217,6 +233,11 @@ pub struct DriveConfig {
     /// matters when the setpoint is out of reach: a high weight keeps the tool down and gives
     /// up position instead of tilting the tool to get closer.
     pub rotation_weight_m_per_rad: f64,
+    /// When the flange lags the setpoint by more than this (m), or phi by more than
+    /// `max_phi_lag_rad`, the setpoint is pulled back to this distance from the flange and
+    /// stopped ([`CartesianController::hold_at`]). Normal tracking lags are below 0.1 mm.
+    pub max_lag_m: f64,
+    pub max_phi_lag_rad: f64,
 }
 
 impl Default for DriveConfig {
@@ -226,6 +247,8 @@ impl Default for DriveConfig {
             damping: 1e-3,
             tolerance: 1e-7,
             rotation_weight_m_per_rad: 10.0,
+            max_lag_m: 0.005,
+            max_phi_lag_rad: 0.02,
         }
     }
 }
@@ -240,6 +263,7 @@ pub struct ArmDrive {
     joint_velocity_rad_s: JointVector,
     flange_pose: Isometry3<f64>,
     setpoint_pose: Isometry3<f64>,
+    holding: bool,
 }
 
 impl ArmDrive {
@@ -256,6 +280,7 @@ impl ArmDrive {
             joint_velocity_rad_s: [0.0; NUM_JOINTS],
             flange_pose,
             setpoint_pose: flange_pose,
+            holding: false,
         };
         drive.reset(q);
         drive
@@ -265,7 +290,7 @@ impl ArmDrive {
     /// flange's tool-down projection there (position and phi of fk(q)).
     pub fn reset(&mut self, q: JointVector) {
         let mut q = q;
-        self.arm.clamp_to_limits(&mut q);
+        self.arm.working_range().clamp(&mut q);
         self.q = q;
         self.joint_velocity_rad_s = [0.0; NUM_JOINTS];
         self.flange_pose = self.arm.fk(&q);
@@ -273,6 +298,7 @@ impl ArmDrive {
         let phi = phi_of(&self.flange_pose);
         self.controller.reset(p, phi);
         self.setpoint_pose = tool_down_pose(p, phi);
+        self.holding = false;
     }
 
     /// Back to the home configuration, at rest.
@@ -307,7 +333,8 @@ impl ArmDrive {
             if err.fixed_rows::<3>(0).norm() <= tol && err.fixed_rows::<3>(3).norm() <= tol {
                 break;
             }
-            let dq = self.arm.dls_step(&q, &jac, &err, damping, f64::INFINITY, w);
+            let range = *self.arm.working_range();
+            let dq = self.arm.dls_step(&q, &jac, &err, damping, f64::INFINITY, w, &range);
             // Scale the step so the change since the start of this physics step stays within
             // max_speed * dt for every joint (uniform scaling keeps the step's direction).
             let mut scale: f64 = 1.0;
@@ -324,7 +351,7 @@ impl ArmDrive {
             for i in 0..NUM_JOINTS {
                 q_new[i] += dq[i] * scale;
             }
-            self.arm.clamp_to_limits(&mut q_new);
+            range.clamp(&mut q_new);
             let (pose_new, jac_new) = self.arm.fk_jacobian(&q_new);
             let err_new = pose_error(&self.setpoint_pose, &pose_new);
             // Levenberg-Marquardt guard: never take a step that makes the pose worse (near the
@@ -345,8 +372,34 @@ impl ArmDrive {
             self.joint_velocity_rad_s[i] = (q[i] - q_start[i]) / dt_s;
         }
         self.q = q;
+        let previous_pose = self.flange_pose;
         self.flange_pose = pose;
         let _ = jac;
+
+        // Keep the setpoint within reach of the arm.
+        let actual_p = pose.translation.vector;
+        let lag = p - actual_p;
+        let lag_m = lag.norm();
+        let actual_phi = phi_of(&pose);
+        // Phi lag as the wrapped difference; the setpoint keeps its unwrapped value.
+        let phi_lag = (phi - actual_phi + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+            - std::f64::consts::PI;
+        self.holding = lag_m > self.config.max_lag_m || phi_lag.abs() > self.config.max_phi_lag_rad;
+        if self.holding {
+            let held_p = if lag_m > self.config.max_lag_m {
+                actual_p + lag * (self.config.max_lag_m / lag_m)
+            } else {
+                p
+            };
+            let held_phi = phi - phi_lag + phi_lag.clamp(-self.config.max_phi_lag_rad, self.config.max_phi_lag_rad);
+            // The arm's own velocity over this step, so the setpoint moves on with the arm.
+            let velocity = (actual_p - previous_pose.translation.vector) / dt_s;
+            let phi_step = (actual_phi - phi_of(&previous_pose) + std::f64::consts::PI)
+                .rem_euclid(2.0 * std::f64::consts::PI)
+                - std::f64::consts::PI;
+            self.controller.hold_at(held_p, held_phi, velocity, phi_step / dt_s);
+            self.setpoint_pose = tool_down_pose(held_p, held_phi);
+        }
         q
     }
 
@@ -380,6 +433,12 @@ impl ArmDrive {
     /// Pose the controller asks for this step (tool down at the setpoint).
     pub fn setpoint_pose(&self) -> Isometry3<f64> {
         self.setpoint_pose
+    }
+
+    /// True when the last step held the setpoint back because the arm could not follow it (out
+    /// of reach, at the working range, or at a joint speed limit).
+    pub fn is_holding(&self) -> bool {
+        self.holding
     }
 
     /// Tracking error of the flange against the setpoint: (position m, rotation rad).
@@ -520,7 +579,7 @@ mod tests {
             for i in 0..6 {
                 assert!((q[i] - q_prev[i]).abs() <= max_speed[i] * DT * (1.0 + 1e-12), "joint {i}");
             }
-            assert!(d.arm().within_limits(&q));
+            assert!(d.arm().working_range().contains(&q));
             worst_tracking = worst_tracking.max(d.tracking_error().0);
         }
         let (ep, er) = d.tracking_error();
@@ -598,13 +657,15 @@ mod tests {
         d.set_target(Vector3::new(far.x, far.y, 2.0), 0.0);
         for _ in 0..(4.0 / DT) as usize {
             let q = d.step(DT);
-            assert!(q.iter().all(|v| v.is_finite()) && d.arm().within_limits(&q));
+            assert!(q.iter().all(|v| v.is_finite()) && d.arm().working_range().contains(&q));
         }
         let (ep, _) = d.tracking_error();
         // Max tool-down height there is about 1.716 m. The least-squares compromise, with
         // rotation weighted 10 m/rad, keeps the tool down and gives up about 0.12 m of
-        // position (mostly xy, toward the base).
-        assert!(ep > 0.05 && ep < 0.3, "tracking error {ep}");
+        // position (mostly xy, toward the base); the setpoint waits max_lag_m ahead.
+        let short = (d.flange_pose().translation.vector - Vector3::new(far.x, far.y, 2.0)).norm();
+        assert!(short > 0.05 && short < 0.3, "flange {short} m from the target");
+        assert!(ep <= d.config().max_lag_m * (1.0 + 1e-9), "lag {ep}");
         assert!(tool_tilt_rad(&d.flange_pose()) < 1e-3, "tilt {}", tool_tilt_rad(&d.flange_pose()));
         let reachable = far + Vector3::new(0.0, 0.0, 0.3);
         d.set_target(reachable, 0.0);
@@ -637,6 +698,61 @@ mod tests {
         println!("lowest link capsule point above the flange at grip poses: {lowest:.4} m");
         // The wrist housing (radius 0.07 around J5, 0.084 above the flange) is the lowest.
         assert!(lowest > 0.0 && lowest < 0.05, "{lowest}");
+    }
+
+    /// A policy commands anything in the normalization workspace (WORKCELL.md: x 0..1.2,
+    /// y -1.7..1.7, z 0.6..2.1, phi -pi..pi), much of it unreachable or inside the robot. The
+    /// drive must stay finite, within limits and speeds, and report the tilt it ends up with.
+    #[test]
+    fn drive_survives_random_workspace_targets() {
+        for seed in [21, 22, 23] {
+            random_workspace_run(seed);
+        }
+    }
+
+    fn random_workspace_run(seed: u64) {
+        let mut d = drive();
+        let mut rng = TestRng::new(seed);
+        let max_speed = *d.arm().max_speeds_rad_s();
+        let mut held_steps = 0;
+        let mut worst_tilt: f64 = 0.0;
+        let mut tilted_steps = 0;
+        let n = 240 * 600;
+        for k in 0..n {
+            if k % 240 == 0 {
+                let t = Vector3::new(rng.uniform(0.0, 1.2), rng.uniform(-1.7, 1.7), rng.uniform(0.6, 2.1));
+                d.set_target(t, rng.uniform(-3.14, 3.14));
+            }
+            let q_prev = d.q();
+            let q = d.step(DT);
+            assert!(q.iter().all(|v| v.is_finite()) && d.arm().working_range().contains(&q));
+            for i in 0..6 {
+                assert!((q[i] - q_prev[i]).abs() <= max_speed[i] * DT * (1.0 + 1e-12));
+            }
+            held_steps += d.is_holding() as usize;
+            let tilt = tool_tilt_rad(&d.flange_pose());
+            worst_tilt = worst_tilt.max(tilt);
+            if tilt > 0.01 {
+                tilted_steps += 1;
+            }
+        }
+        println!(
+            "random workspace targets (seed {seed}): worst tilt {worst_tilt:.4} rad, {tilted_steps} of {n} steps \
+             tilted > 0.01 rad, {held_steps} steps holding"
+        );
+        assert!(worst_tilt < 0.2, "worst tilt {worst_tilt}");
+        // Wherever that left the arm, every grip target is reached again exactly.
+        for i in 0..20 {
+            for p in [pick_target(i), place_target(i)] {
+                d.set_target(p, 0.0);
+                for _ in 0..(5.0 / DT) as usize {
+                    d.step(DT);
+                }
+                let err = (d.flange_pose().translation.vector - p).norm();
+                assert!(err < 1e-6, "pallet {i} target {p:?}: error {err} m q {:?} pose {:?}", d.q(), d.flange_pose().translation);
+                assert!(tool_tilt_rad(&d.flange_pose()) < 1e-6);
+            }
+        }
     }
 
     #[test]

@@ -142,6 +142,25 @@ impl IkError {
     }
 }
 
+/// Per-joint lower and upper bounds, rad.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointRange {
+    pub lower_rad: JointVector,
+    pub upper_rad: JointVector,
+}
+
+impl JointRange {
+    pub fn contains(&self, q: &JointVector) -> bool {
+        (0..NUM_JOINTS).all(|i| q[i] >= self.lower_rad[i] && q[i] <= self.upper_rad[i])
+    }
+
+    pub fn clamp(&self, q: &mut JointVector) {
+        for i in 0..NUM_JOINTS {
+            q[i] = q[i].clamp(self.lower_rad[i], self.upper_rad[i]);
+        }
+    }
+}
+
 /// A collision capsule riding on a moving link: segment `a`-`b` in link frame `frame_index`
 /// (index into [`Arm::joint_frames`], J1 = 0).
 #[derive(Debug, Clone, PartialEq)]
@@ -170,8 +189,10 @@ pub struct Arm {
     /// Parent link frame to joint frame before the joint's rotation.
     joint_origin: [Isometry3<f64>; NUM_JOINTS],
     axis: [Unit<Vector3<f64>>; NUM_JOINTS],
-    lower_rad: JointVector,
-    upper_rad: JointVector,
+    /// Hard joint limits (the spec's `joints[i].lower_rad/upper_rad`).
+    limits: JointRange,
+    /// Software limits of the Cartesian drive and of the tool-down IK (`[working_range]`).
+    working_range: JointRange,
     max_speed_rad_s: JointVector,
     flange: Isometry3<f64>,
     capsules: Vec<LinkCapsule>,
@@ -214,7 +235,7 @@ impl Arm {
     fn solve_home_q(&self) -> Result<IkSolution, IkError> {
         let h = &self.spec.home;
         let target = tool_down_pose(Vector3::from(h.position_m), h.phi_rad);
-        self.ik(&target, &h.seed_rad, &IkOptions::default())
+        self.ik_in_range(&target, &h.seed_rad, &IkOptions::default(), &self.working_range)
     }
 
     /// Build without validation; `home_q` is the seed until solved.
@@ -224,8 +245,14 @@ impl Arm {
             iso_from_xyz_rpy(&spec.joints[i].origin_xyz_m, &spec.joints[i].origin_rpy_rad)
         });
         let axis = std::array::from_fn(|i| Unit::new_normalize(Vector3::from(spec.joints[i].axis)));
-        let lower_rad = std::array::from_fn(|i| spec.joints[i].lower_rad);
-        let upper_rad = std::array::from_fn(|i| spec.joints[i].upper_rad);
+        let limits = JointRange {
+            lower_rad: std::array::from_fn(|i| spec.joints[i].lower_rad),
+            upper_rad: std::array::from_fn(|i| spec.joints[i].upper_rad),
+        };
+        let working_range = JointRange {
+            lower_rad: spec.working_range.lower_rad,
+            upper_rad: spec.working_range.upper_rad,
+        };
         let max_speed_rad_s = std::array::from_fn(|i| spec.joints[i].max_speed_rad_s);
         let flange = iso_from_xyz_rpy(&spec.flange.origin_xyz_m, &spec.flange.origin_rpy_rad);
         let capsules = spec
@@ -256,8 +283,8 @@ impl Arm {
             base,
             joint_origin,
             axis,
-            lower_rad,
-            upper_rad,
+            limits,
+            working_range,
             max_speed_rad_s,
             flange,
             capsules,
@@ -271,7 +298,7 @@ impl Arm {
 
     /// Max over J3 of the J2-to-flange distance with J4..J6 at zero (1-mrad scan), m.
     fn compute_reach(&self) -> f64 {
-        let (lo, hi) = (self.lower_rad[2], self.upper_rad[2]);
+        let (lo, hi) = (self.limits.lower_rad[2], self.limits.upper_rad[2]);
         let n = ((hi - lo) / 1e-3).ceil() as usize;
         (0..=n)
             .map(|k| {
@@ -297,12 +324,22 @@ impl Arm {
         (self.spec.base.pedestal_height_m, self.spec.base.pedestal_radius_m)
     }
 
+    /// Hard joint limits.
+    pub fn limits(&self) -> &JointRange {
+        &self.limits
+    }
+
+    /// The drive's software limits: one elbow-up, wrist-unflipped branch (inside `limits`).
+    pub fn working_range(&self) -> &JointRange {
+        &self.working_range
+    }
+
     pub fn lower_limits_rad(&self) -> &JointVector {
-        &self.lower_rad
+        &self.limits.lower_rad
     }
 
     pub fn upper_limits_rad(&self) -> &JointVector {
-        &self.upper_rad
+        &self.limits.upper_rad
     }
 
     pub fn max_speeds_rad_s(&self) -> &JointVector {
@@ -332,14 +369,12 @@ impl Arm {
 
     /// True when every joint is within its limits.
     pub fn within_limits(&self, q: &JointVector) -> bool {
-        (0..NUM_JOINTS).all(|i| q[i] >= self.lower_rad[i] && q[i] <= self.upper_rad[i])
+        self.limits.contains(q)
     }
 
     /// Clamp each joint to its limits.
     pub fn clamp_to_limits(&self, q: &mut JointVector) {
-        for i in 0..NUM_JOINTS {
-            q[i] = q[i].clamp(self.lower_rad[i], self.upper_rad[i]);
-        }
+        self.limits.clamp(q);
     }
 
     /// World pose of each moving link frame, J1's link first.
@@ -391,6 +426,7 @@ impl Arm {
         damping: f64,
         max_step_rad: f64,
         rotation_weight_m_per_rad: f64,
+        range: &JointRange,
     ) -> JointVector {
         let mut jac = *jac;
         let mut error = *error;
@@ -410,8 +446,8 @@ impl Arm {
             }
             let mut frozen = false;
             for i in 0..NUM_JOINTS {
-                let pinned_low = q[i] <= self.lower_rad[i] && dq[i] < 0.0;
-                let pinned_high = q[i] >= self.upper_rad[i] && dq[i] > 0.0;
+                let pinned_low = q[i] <= range.lower_rad[i] && dq[i] < 0.0;
+                let pinned_high = q[i] >= range.upper_rad[i] && dq[i] > 0.0;
                 if pinned_low || pinned_high {
                     jac.fixed_view_mut::<6, 1>(0, i).fill(0.0);
                     frozen = true;
@@ -444,7 +480,18 @@ impl Arm {
         seed: &JointVector,
         opts: &IkOptions,
     ) -> Result<IkSolution, IkError> {
-        let mut best = match self.ik_once(target, seed, opts) {
+        self.ik_in_range(target, seed, opts, &self.limits)
+    }
+
+    /// [`Arm::ik`] within `range` instead of the hard limits (e.g. [`Arm::working_range`]).
+    pub fn ik_in_range(
+        &self,
+        target: &Isometry3<f64>,
+        seed: &JointVector,
+        opts: &IkOptions,
+        range: &JointRange,
+    ) -> Result<IkSolution, IkError> {
+        let mut best = match self.ik_once(target, seed, opts, range) {
             Ok(sol) => return Ok(sol),
             Err(best) => best,
         };
@@ -461,7 +508,7 @@ impl Arm {
         for _ in 0..opts.max_restarts {
             let shifted: JointVector =
                 std::array::from_fn(|i| seed[i] + opts.restart_spread_rad * next_unit());
-            match self.ik_once(target, &shifted, opts) {
+            match self.ik_once(target, &shifted, opts, range) {
                 Ok(mut sol) => {
                     sol.iterations += total_iterations;
                     return Ok(sol);
@@ -476,7 +523,7 @@ impl Arm {
             }
         }
         best.iterations = total_iterations;
-        Err(self.classify_failure(target, best))
+        Err(self.classify_failure(target, best, range))
     }
 
     /// One damped-least-squares solve from `seed`; on failure, the best iterate.
@@ -485,9 +532,10 @@ impl Arm {
         target: &Isometry3<f64>,
         seed: &JointVector,
         opts: &IkOptions,
+        range: &JointRange,
     ) -> Result<IkSolution, IkSolution> {
         let mut q = *seed;
-        self.clamp_to_limits(&mut q);
+        range.clamp(&mut q);
         let (mut pose, mut jac) = self.fk_jacobian(&q);
         let mut err = pose_error(target, &pose);
         let cost = |e: &Vector6<f64>| e.norm_squared();
@@ -507,12 +555,12 @@ impl Arm {
                 return Ok(best);
             }
             iterations += 1;
-            let dq = self.dls_step(&q, &jac, &err, damping, opts.max_step_rad, 1.0);
+            let dq = self.dls_step(&q, &jac, &err, damping, opts.max_step_rad, 1.0, range);
             let mut q_new = q;
             for i in 0..NUM_JOINTS {
                 q_new[i] += dq[i];
             }
-            self.clamp_to_limits(&mut q_new);
+            range.clamp(&mut q_new);
             let (pose_new, jac_new) = self.fk_jacobian(&q_new);
             let err_new = pose_error(target, &pose_new);
             if cost(&err_new) < cost(&err) {
@@ -538,7 +586,7 @@ impl Arm {
         Err(best)
     }
 
-    fn classify_failure(&self, target: &Isometry3<f64>, best: IkSolution) -> IkError {
+    fn classify_failure(&self, target: &Isometry3<f64>, best: IkSolution, range: &JointRange) -> IkError {
         // Shoulder position with J1 turned toward the target (J1 is the world z axis).
         let p = target.translation.vector;
         let mut q_toward = [0.0; NUM_JOINTS];
@@ -550,7 +598,7 @@ impl Arm {
         }
         let margin = 1e-6;
         if let Some(joint_index) = (0..NUM_JOINTS).find(|&i| {
-            best.q[i] <= self.lower_rad[i] + margin || best.q[i] >= self.upper_rad[i] - margin
+            best.q[i] <= range.lower_rad[i] + margin || best.q[i] >= range.upper_rad[i] - margin
         }) {
             return IkError::JointLimit { joint_index, best };
         }
@@ -564,11 +612,12 @@ impl Arm {
         q[0] = position_m.y.atan2(position_m.x);
         q[3] = 0.0;
         q[5] = q[0] - phi_rad;
-        self.clamp_to_limits(&mut q);
+        self.working_range.clamp(&mut q);
         q
     }
 
-    /// IK of a tool-down target from [`Arm::tool_down_seed`].
+    /// IK of a tool-down target from [`Arm::tool_down_seed`], within [`Arm::working_range`]
+    /// (the branch the drive can follow).
     pub fn ik_tool_down(
         &self,
         position_m: &Vector3<f64>,
@@ -576,11 +625,11 @@ impl Arm {
         opts: &IkOptions,
     ) -> Result<IkSolution, IkError> {
         let seed = self.tool_down_seed(position_m, phi_rad);
-        self.ik(&tool_down_pose(*position_m, phi_rad), &seed, opts)
+        self.ik_in_range(&tool_down_pose(*position_m, phi_rad), &seed, opts, &self.working_range)
     }
 
-    /// Highest flange z at which the tool-down pose above (x, y) is solvable within the joint
-    /// limits (bisection over z from `z_low_m`, 0.1 mm resolution), or `None` when even
+    /// Highest flange z at which the tool-down pose above (x, y) is solvable within the
+    /// working range (bisection over z from `z_low_m`, 0.1 mm resolution), or `None` when even
     /// `z_low_m` is not. For planning waypoints: a far target high up is out of reach.
     pub fn max_tool_down_height_m(&self, x_m: f64, y_m: f64, phi_rad: f64, z_low_m: f64) -> Option<f64> {
         let opts = IkOptions::default();
@@ -796,7 +845,7 @@ pub(crate) mod tests {
                 while z <= grip.z + above + 1e-9 {
                     let p = Vector3::new(grip.x, grip.y, z);
                     match arm.ik_tool_down(&p, 0.0, &opts) {
-                        Ok(sol) => assert!(arm.within_limits(&sol.q)),
+                        Ok(sol) => assert!(arm.working_range().contains(&sol.q)),
                         Err(e) => failures.push(format!("{kind} {i} at z {z:.4}: {e}")),
                     }
                     z += 0.005;

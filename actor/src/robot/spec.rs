@@ -21,6 +21,7 @@ pub struct RobotSpec {
     /// Parent to child, J1 first. Exactly [`NUM_JOINTS`].
     pub joints: Vec<JointSpec>,
     pub flange: FlangeSpec,
+    pub working_range: WorkingRangeSpec,
     pub home: HomeSpec,
     /// Collision capsules of the moving links.
     #[serde(default)]
@@ -64,6 +65,16 @@ pub struct JointSpec {
 pub struct FlangeSpec {
     pub origin_xyz_m: [f64; 3],
     pub origin_rpy_rad: [f64; 3],
+}
+
+/// Software joint limits of the Cartesian drive and the tool-down IK, inside the hard limits:
+/// they keep the arm on one elbow-up, wrist-unflipped branch, so no command can fold it into a
+/// configuration it cannot drive out of.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkingRangeSpec {
+    pub lower_rad: [f64; NUM_JOINTS],
+    pub upper_rad: [f64; NUM_JOINTS],
 }
 
 /// Home: a tool-down flange pose, solved by IK from `seed_rad` when the arm is built.
@@ -235,14 +246,32 @@ impl RobotSpec {
             check_positive(&format!("capsules[{i}].radius_m"), c.radius_m)?;
         }
 
+        let wr = &self.working_range;
+        check_finite("working_range.lower_rad", &wr.lower_rad)?;
+        check_finite("working_range.upper_rad", &wr.upper_rad)?;
+        for (i, j) in self.joints.iter().enumerate() {
+            if wr.lower_rad[i] < j.lower_rad || wr.lower_rad[i] >= wr.upper_rad[i] || wr.upper_rad[i] > j.upper_rad {
+                return Err(invalid(
+                    format!("working_range.lower_rad[{i}]"),
+                    format!(
+                        "working range [{}, {}] of {} must be non-empty and inside its limits [{}, {}]",
+                        wr.lower_rad[i], wr.upper_rad[i], j.name, j.lower_rad, j.upper_rad
+                    ),
+                ));
+            }
+        }
+
         check_finite("home.position_m", &self.home.position_m)?;
         check_finite("home.phi_rad", &[self.home.phi_rad])?;
         check_finite("home.seed_rad", &self.home.seed_rad)?;
         for (i, (q, j)) in self.home.seed_rad.iter().zip(&self.joints).enumerate() {
-            if *q < j.lower_rad || *q > j.upper_rad {
+            if *q < wr.lower_rad[i] || *q > wr.upper_rad[i] {
                 return Err(invalid(
                     format!("home.seed_rad[{i}]"),
-                    format!("{q} is outside {}'s limits [{}, {}]", j.name, j.lower_rad, j.upper_rad),
+                    format!(
+                        "{q} is outside {}'s working range [{}, {}]",
+                        j.name, wr.lower_rad[i], wr.upper_rad[i]
+                    ),
                 ));
             }
         }
