@@ -614,23 +614,30 @@ mod tests {
         assert!((phi_of(&d.flange_pose()) - 3.0).abs() < 1e-6);
     }
 
-    /// The expert's path for pallet 0 and the far pallet 3: pick, pass-through, place, with the
-    /// drive tracking within 0.5 mm all along and landing within 1 um at each waypoint.
+    /// The expert's path (WORKCELL.md "The expert") for every pallet, with the 2.0 m "above"
+    /// heights lowered to 5 cm under the reachable maximum where 2.0 m is out of reach: the
+    /// drive tracks within 0.5 mm all along, never holds, and lands within 1 um at each
+    /// waypoint.
     #[test]
-    fn drive_follows_an_expert_like_path() {
-        for i in [0, 3, 16, 19] {
+    fn drive_follows_the_expert_path_for_every_pallet() {
+        let arm = Arm::default_m20id25();
+        let high = |p: Vector3<f64>| {
+            let h = arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z).expect("grip reachable");
+            Vector3::new(p.x, p.y, (h - 0.05).min(2.0))
+        };
+        for i in 0..20 {
             let mut d = drive();
             let pick = pick_target(i);
             let place = place_target(i);
-            let up = Vector3::new(0.0, 0.0, 0.112);
             let waypoints = [
-                pick + up * 3.0,
-                pick + up,
+                high(pick),
+                pick + Vector3::new(0.0, 0.0, 0.112),
                 pick,
-                pick + up,
+                pick + Vector3::new(0.0, 0.0, 0.112),
+                high(pick),
                 Vector3::new(1.0, 0.0, 2.03),
-                place + up * 3.0,
-                place + up,
+                high(place),
+                place + Vector3::new(0.0, 0.0, 0.11),
                 place,
             ];
             for w in waypoints {
@@ -639,6 +646,7 @@ mod tests {
                 for _ in 0..(4.0 / DT) as usize {
                     d.step(DT);
                     worst = worst.max(d.tracking_error().0);
+                    assert!(!d.is_holding(), "pallet {i} waypoint {w:?}: holding at {:?}", d.q());
                 }
                 let err = (d.flange_pose().translation.vector - w).norm();
                 assert!(err < 1e-6, "pallet {i} waypoint {w:?}: error {err}");

@@ -856,6 +856,16 @@ pub(crate) mod tests {
                 }
             }
         }
+        // The whole phi range of the action space at every grip target (J6 = J1 - phi).
+        for i in 0..20 {
+            for p in [pick_target(i), place_target(i)] {
+                for phi in [-PI, -FRAC_PI_2, FRAC_PI_2, PI] {
+                    if let Err(e) = arm.ik_tool_down(&p, phi, &opts) {
+                        failures.push(format!("pallet {i} {p:?} phi {phi}: {e}"));
+                    }
+                }
+            }
+        }
         let pass = Vector3::new(1.0, 0.0, 2.03);
         if let Err(e) = arm.ik_tool_down(&pass, 0.0, &opts) {
             failures.push(format!("pass-through {pass:?}: {e}"));
