@@ -148,7 +148,8 @@ pub fn trace_csv(trace: &RenderTrace) -> String {
     for (i, s) in trace.steps.iter().enumerate() {
         let events: Vec<&str> = trace.events.iter().filter(|(k, _)| *k == i).map(|(_, l)| l.as_str()).collect();
         let events = events.join(";");
-        let events = if events.contains([',', '"', '\n']) { format!("\"{}\"", events.replace('"', "\"\"")) } else { events };
+        let events =
+            if events.contains([',', '"', '\n']) { format!("\"{}\"", events.replace('"', "\"\"")) } else { events };
         let [fx, fy, fz] = s.flange;
         let [tx, ty, tz] = s.target;
         let _ = writeln!(
@@ -174,7 +175,8 @@ fn validate(trace: &RenderTrace) -> Result<(), RenderError> {
         return bad(format!("dt_s must be positive, got {}", trace.dt_s));
     }
     for (i, s) in trace.steps.iter().enumerate() {
-        let finite = s.flange.iter().chain(&s.target).chain([&s.e_pick, &s.e_place, &s.contact_force_n]).all(|v| v.is_finite());
+        let finite =
+            s.flange.iter().chain(&s.target).chain([&s.e_pick, &s.e_place, &s.contact_force_n]).all(|v| v.is_finite());
         if !finite {
             return bad(format!("step {i} holds a non-finite value: {s:?}"));
         }
@@ -378,7 +380,10 @@ fn stage_entries(trace: &RenderTrace, width: u32) -> Vec<(String, Swatch)> {
     let mut stages: Vec<u8> = trace.steps.iter().map(|s| s.stage).collect();
     stages.sort_unstable();
     stages.dedup();
-    stages.into_iter().map(|k| (STAGE_NAMES[usize::from(k.min(2))].to_string(), Swatch::Line(stage_colour(k), width))).collect()
+    stages
+        .into_iter()
+        .map(|k| (STAGE_NAMES[usize::from(k.min(2))].to_string(), Swatch::Line(stage_colour(k), width)))
+        .collect()
 }
 
 fn draw_map(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTrace, view: View) -> DrawResult {
@@ -465,10 +470,17 @@ fn draw_map(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTrace, v
         match view {
             View::Side if lowest > 0.0 => {
                 let r = [(lo.0, 0.0), (hi.0, lowest)];
-                chart.draw_series([Rectangle::new(r, STAND_FILL.filled()), Rectangle::new(r, BLACK.mix(0.4).stroke_width(1))])?;
+                chart.draw_series([
+                    Rectangle::new(r, STAND_FILL.filled()),
+                    Rectangle::new(r, BLACK.mix(0.4).stroke_width(1)),
+                ])?;
                 let centre = ((lo.0 + hi.0) / 2.0, lowest / 2.0);
                 chart.draw_series([EmptyElement::at(centre)
-                    + Text::new(format!("{name} stand"), (0, 0), font(18).pos(Pos::new(HPos::Center, VPos::Center)))])?;
+                    + Text::new(
+                        format!("{name} stand"),
+                        (0, 0),
+                        font(18).pos(Pos::new(HPos::Center, VPos::Center)),
+                    )])?;
             }
             View::Side => {}
             View::Top => {
@@ -491,16 +503,28 @@ fn draw_map(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTrace, v
             let r = slot_rect(view, s);
             if s.occupied {
                 any_full = true;
-                chart.draw_series([Rectangle::new(r, PALLET_FILL.mix(fill_alpha).filled()), Rectangle::new(r, PALLET_EDGE.stroke_width(1))])?;
+                chart.draw_series([
+                    Rectangle::new(r, PALLET_FILL.mix(fill_alpha).filled()),
+                    Rectangle::new(r, PALLET_EDGE.stroke_width(1)),
+                ])?;
             } else {
                 any_empty = true;
-                chart.draw_series(DashedLineSeries::new(rect_outline(r), 6, 5, PALLET_EDGE.mix(0.5).stroke_width(1)))?;
+                chart.draw_series(DashedLineSeries::new(
+                    rect_outline(r),
+                    6,
+                    5,
+                    PALLET_EDGE.mix(0.5).stroke_width(1),
+                ))?;
             }
         }
         if view == View::Top {
             for (corner, count) in column_counts(slots) {
                 chart.draw_series([EmptyElement::at(corner)
-                    + Text::new(format!("×{count}"), (6, -4), font(16).color(&PALLET_EDGE).pos(Pos::new(HPos::Left, VPos::Bottom)))])?;
+                    + Text::new(
+                        format!("×{count}"),
+                        (6, -4),
+                        font(16).color(&PALLET_EDGE).pos(Pos::new(HPos::Left, VPos::Bottom)),
+                    )])?;
             }
         }
     }
@@ -609,20 +633,20 @@ fn column_counts(slots: &[Slot]) -> Vec<((f64, f64), usize)> {
             None => columns.push((s.centre_xy, s.half_extents_xy, occupied)),
         }
     }
-    columns
-        .into_iter()
-        .map(|(c, he, n)| ((c[1] - he[1], -(c[0] + he[0])), n))
-        .collect()
+    columns.into_iter().map(|(c, he, n)| ((c[1] - he[1], -(c[0] + he[0])), n)).collect()
 }
 
 fn rect_outline([(a, b), (c, d)]: [(f64, f64); 2]) -> Vec<(f64, f64)> {
     vec![(a, b), (c, b), (c, d), (a, d), (a, b)]
 }
 
+type Polyline = Vec<(f64, f64)>;
+type StageRuns = Vec<(u8, Vec<Polyline>)>;
+
 /// The path split into runs of one stage each; a run starts at the last point of the one before,
 /// so that the line has no gaps. Grouped by stage, in stage order.
-fn stage_runs(trace: &RenderTrace, point: impl Fn(&TraceStep) -> (f64, f64)) -> Vec<(u8, Vec<Vec<(f64, f64)>>)> {
-    let mut by_stage: Vec<(u8, Vec<Vec<(f64, f64)>>)> = Vec::new();
+fn stage_runs(trace: &RenderTrace, point: impl Fn(&TraceStep) -> (f64, f64)) -> StageRuns {
+    let mut by_stage: StageRuns = Vec::new();
     let mut current: Vec<(f64, f64)> = Vec::new();
     let mut stage = trace.steps[0].stage;
     for s in &trace.steps {
@@ -638,7 +662,7 @@ fn stage_runs(trace: &RenderTrace, point: impl Fn(&TraceStep) -> (f64, f64)) -> 
     by_stage
 }
 
-fn push_run(by_stage: &mut Vec<(u8, Vec<Vec<(f64, f64)>>)>, stage: u8, run: Vec<(f64, f64)>) {
+fn push_run(by_stage: &mut StageRuns, stage: u8, run: Polyline) {
     match by_stage.iter_mut().find(|(s, _)| *s == stage) {
         Some((_, runs)) => runs.push(run),
         None => by_stage.push((stage, vec![run])),
@@ -686,8 +710,15 @@ fn draw_timeline(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTra
     if let Some(a) = start {
         closed.push((time(a), time(n - 1).max(time(a) + dt)));
     }
-    let closed_entry = || if closed.is_empty() { None } else { Some(("gripper closed".to_string(), Swatch::Fill(RGBColor(225, 225, 225)))) };
-    let event_entry = || if trace.events.is_empty() { None } else { Some(("event".to_string(), Swatch::Dashed(EVENT_COLOUR))) };
+    let closed_entry = || {
+        if closed.is_empty() {
+            None
+        } else {
+            Some(("gripper closed".to_string(), Swatch::Fill(RGBColor(225, 225, 225))))
+        }
+    };
+    let event_entry =
+        || if trace.events.is_empty() { None } else { Some(("event".to_string(), Swatch::Dashed(EVENT_COLOUR))) };
 
     let label_px = 100;
     // 1: stage flag and gripper.
@@ -704,7 +735,9 @@ fn draw_timeline(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTra
             .configure_mesh()
             .y_desc("stage flag k")
             .y_labels(4)
-            .y_label_formatter(&|v: &f64| if (v - v.round()).abs() < 1e-9 && *v >= 0.0 && *v <= 2.0 { format!("{v:.0}") } else { String::new() })
+            .y_label_formatter(&|v: &f64| {
+                if (v - v.round()).abs() < 1e-9 && *v >= 0.0 && *v <= 2.0 { format!("{v:.0}") } else { String::new() }
+            })
             .x_label_formatter(&seconds)
             .label_style(font(17))
             .axis_desc_style(font(19))
@@ -776,7 +809,8 @@ fn draw_timeline(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTra
             .draw()?;
         chart.draw_series(closed.iter().map(|&(a, b)| Rectangle::new([(a, ERROR_FLOOR_M), (b, top)], closed_fill)))?;
         draw_event_lines(&mut chart, trace, ERROR_FLOOR_M, top)?;
-        let series: [(&str, RGBColor, fn(&TraceStep) -> f64); 2] = [
+        type Series = (&'static str, RGBColor, fn(&TraceStep) -> f64);
+        let series: [Series; 2] = [
             ("e_pick: flange to pick target", PICK_COLOUR, |s| s.e_pick),
             ("e_place: flange to place target", PLACE_COLOUR, |s| s.e_place),
         ];
@@ -786,7 +820,8 @@ fn draw_timeline(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTra
                 colour.stroke_width(2),
             ))?;
         }
-        let mut legend: Vec<(String, Swatch)> = series.iter().map(|(name, c, _)| (name.to_string(), Swatch::Line(*c, 2))).collect();
+        let mut legend: Vec<(String, Swatch)> =
+            series.iter().map(|(name, c, _)| (name.to_string(), Swatch::Line(*c, 2))).collect();
         legend.push((format!("(under {:.1} mm: on the axis)", ERROR_FLOOR_M * 1e3), Swatch::Blank));
         legend.extend(closed_entry());
         draw_legend(&legend_area, legend_top[1], &legend)?;
@@ -906,7 +941,9 @@ mod tests {
                         flange[a] += d[a] / dist * stepm;
                     }
                 }
-                let err = |t: [f64; 3]| ((t[0] - flange[0]).powi(2) + (t[1] - flange[1]).powi(2) + (t[2] - flange[2]).powi(2)).sqrt();
+                let err = |t: [f64; 3]| {
+                    ((t[0] - flange[0]).powi(2) + (t[1] - flange[1]).powi(2) + (t[2] - flange[2]).powi(2)).sqrt()
+                };
                 let near = err(pick) < 0.2 && stage == 1 || err(place) < 0.2 && closed;
                 steps.push(TraceStep {
                     flange,

@@ -458,8 +458,7 @@ impl DemoDataset {
     /// (same features in the same order). Refuses truncated and damaged files, other formats
     /// and versions, missing tensors and inconsistent shapes.
     pub fn read(path: &Path, expected: Option<&ObsLayout>) -> Result<Self, DatasetError> {
-        let bytes =
-            std::fs::read(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
         Self::from_bytes(&bytes, path, expected)
     }
 
@@ -521,7 +520,12 @@ impl DemoDataset {
         let meta = parse_meta(&rest, path)?;
         if let Some(expected) = expected {
             expected
-                .check(&format!("demonstrations {}", path.display()), &meta.layout.name, &meta.layout.hash(), meta.layout.dim())
+                .check(
+                    &format!("demonstrations {}", path.display()),
+                    &meta.layout.name,
+                    &meta.layout.hash(),
+                    meta.layout.dim(),
+                )
                 .map_err(|source| DatasetError::Layout { path: p(), source })?;
         }
 
@@ -726,8 +730,8 @@ fn parse_meta(map: &BTreeMap<String, String>, path: &Path) -> Result<DemoMeta, D
             format!("records {recorded_hash}, but the recorded `obs_features` hash to {}", layout.hash()),
         ));
     }
-    let scenario_config = serde_json::from_str(get("scenario_config")?)
-        .map_err(|e| bad("scenario_config", format!("not JSON: {e}")))?;
+    let scenario_config =
+        serde_json::from_str(get("scenario_config")?).map_err(|e| bad("scenario_config", format!("not JSON: {e}")))?;
     let meta = DemoMeta {
         phase,
         scenario: get("scenario")?.clone(),
@@ -892,7 +896,15 @@ mod tests {
         let mut ds = sample(1, 4);
         let ep = ds.episode(0);
         let (obs, acts, rewards, stage) = (ep.obs.to_vec(), ep.acts.to_vec(), ep.rewards.to_vec(), ep.stage.to_vec());
-        let base = Episode { seed: 9, obs: &obs, acts: &acts, rewards: &rewards, stage: &stage, terminated: false, outcome: Outcome::default() };
+        let base = Episode {
+            seed: 9,
+            obs: &obs,
+            acts: &acts,
+            rewards: &rewards,
+            stage: &stage,
+            terminated: false,
+            outcome: Outcome::default(),
+        };
 
         let short = &acts[..acts.len() - 5];
         let err = ds.push_episode(Episode { acts: short, ..base }).unwrap_err().to_string();

@@ -32,7 +32,8 @@ fn require_python_libs(py: &str) {
 }
 
 fn dataset() -> DemoDataset {
-    let layout = ObsLayout::new("thesis+target", &["ee_x", "ee_y", "ee_z", "stage", "target_x", "target_y", "target_z"]);
+    let layout =
+        ObsLayout::new("thesis+target", &["ee_x", "ee_y", "ee_z", "stage", "target_x", "target_y", "target_z"]);
     let meta = DemoMeta {
         phase: DemoPhase::Place,
         scenario: "worn".into(),
@@ -80,7 +81,8 @@ fn python_reads_what_rust_writes() {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let s: serde_json::Value = serde_json::from_slice(&out.stdout).expect("read_demos.py --json prints one JSON object");
+    let s: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("read_demos.py --json prints one JSON object");
 
     assert_eq!(s["checksum_ok"], true);
     assert_eq!(s["format"], "pnp-demos");
