@@ -8,7 +8,7 @@
 use nalgebra::{Isometry3, Vector3, Vector6};
 use serde::Deserialize;
 
-use super::kinematics::{Arm, JointVector, phi_of, pose_error, tool_down_pose};
+use super::kinematics::{Arm, DlsParams, JointVector, phi_of, pose_error, tool_down_pose};
 use super::spec::NUM_JOINTS;
 
 /// Limits of the Cartesian setpoint (WORKCELL.md "Robot": 1.0 m/s, 4 m/s^2; the phi limits are
@@ -144,7 +144,9 @@ impl CartesianController {
 
         let dphi = self.target_phi_rad - self.phi_rad;
         let dw_max = lim.max_phi_accel_rad_s2 * dt_s;
-        let rate = lim.max_phi_rate_rad_s.min(stoppable_speed(dphi.abs(), lim.max_phi_accel_rad_s2, dt_s));
+        let rate =
+            lim.max_phi_rate_rad_s
+                .min(stoppable_speed(dphi.abs(), lim.max_phi_accel_rad_s2, dt_s));
         let rate_des = rate.copysign(dphi) * if dphi == 0.0 { 0.0 } else { 1.0 };
         let mut phi_arrive = rate * dt_s >= dphi.abs() * (1.0 - 1e-12) && dphi != 0.0;
         let mut dw = rate_des - self.phi_rate_rad_s;
@@ -165,7 +167,13 @@ impl CartesianController {
     /// keeping the target: used by [`ArmDrive`] when the arm cannot follow (out of reach,
     /// working-range corner, joint speed), so the setpoint never runs away from the arm. The
     /// velocity jumps to the arm's, by design: the arm is what moves.
-    pub fn hold_at(&mut self, position_m: Vector3<f64>, phi_rad: f64, velocity_m_s: Vector3<f64>, phi_rate_rad_s: f64) {
+    pub fn hold_at(
+        &mut self,
+        position_m: Vector3<f64>,
+        phi_rad: f64,
+        velocity_m_s: Vector3<f64>,
+        phi_rate_rad_s: f64,
+    ) {
         self.position_m = position_m;
         let speed = velocity_m_s.norm();
         self.velocity_m_s = if speed > self.limits.max_speed_m_s {
@@ -174,7 +182,10 @@ impl CartesianController {
             velocity_m_s
         };
         self.phi_rad = phi_rad;
-        self.phi_rate_rad_s = phi_rate_rad_s.clamp(-self.limits.max_phi_rate_rad_s, self.limits.max_phi_rate_rad_s);
+        self.phi_rate_rad_s = phi_rate_rad_s.clamp(
+            -self.limits.max_phi_rate_rad_s,
+            self.limits.max_phi_rate_rad_s,
+        );
     }
 
     /// True when the setpoint is within `tol_m` of the target position and `tol_rad` of the
@@ -271,7 +282,8 @@ impl ArmDrive {
     pub fn new(arm: Arm, limits: ControllerLimits, config: DriveConfig) -> Self {
         let q = arm.home_q();
         let flange_pose = arm.fk(&q);
-        let controller = CartesianController::new(limits, flange_pose.translation.vector, phi_of(&flange_pose));
+        let controller =
+            CartesianController::new(limits, flange_pose.translation.vector, phi_of(&flange_pose));
         let mut drive = ArmDrive {
             arm,
             controller,
@@ -334,7 +346,12 @@ impl ArmDrive {
                 break;
             }
             let range = *self.arm.working_range();
-            let dq = self.arm.dls_step(&q, &jac, &err, damping, f64::INFINITY, w, &range);
+            let params = DlsParams {
+                damping,
+                max_step_rad: f64::INFINITY,
+                rotation_weight_m_per_rad: w,
+            };
+            let dq = self.arm.dls_step(&q, &jac, &err, &params, &range);
             // Scale the step so the change since the start of this physics step stays within
             // max_speed * dt for every joint (uniform scaling keeps the step's direction).
             let mut scale: f64 = 1.0;
@@ -343,7 +360,11 @@ impl ArmDrive {
                 let from_start = q[i] - q_start[i];
                 let next = from_start + dq[i];
                 if next.abs() > allowed {
-                    let room = if dq[i] > 0.0 { allowed - from_start } else { allowed + from_start };
+                    let room = if dq[i] > 0.0 {
+                        allowed - from_start
+                    } else {
+                        allowed + from_start
+                    };
                     scale = scale.min((room / dq[i].abs()).max(0.0));
                 }
             }
@@ -382,7 +403,8 @@ impl ArmDrive {
         let lag_m = lag.norm();
         let actual_phi = phi_of(&pose);
         // Phi lag as the wrapped difference; the setpoint keeps its unwrapped value.
-        let phi_lag = (phi - actual_phi + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+        let phi_lag = (phi - actual_phi + std::f64::consts::PI)
+            .rem_euclid(2.0 * std::f64::consts::PI)
             - std::f64::consts::PI;
         self.holding = lag_m > self.config.max_lag_m || phi_lag.abs() > self.config.max_phi_lag_rad;
         if self.holding {
@@ -391,13 +413,15 @@ impl ArmDrive {
             } else {
                 p
             };
-            let held_phi = phi - phi_lag + phi_lag.clamp(-self.config.max_phi_lag_rad, self.config.max_phi_lag_rad);
+            let held_phi = phi - phi_lag
+                + phi_lag.clamp(-self.config.max_phi_lag_rad, self.config.max_phi_lag_rad);
             // The arm's own velocity over this step, so the setpoint moves on with the arm.
             let velocity = (actual_p - previous_pose.translation.vector) / dt_s;
             let phi_step = (actual_phi - phi_of(&previous_pose) + std::f64::consts::PI)
                 .rem_euclid(2.0 * std::f64::consts::PI)
                 - std::f64::consts::PI;
-            self.controller.hold_at(held_p, held_phi, velocity, phi_step / dt_s);
+            self.controller
+                .hold_at(held_p, held_phi, velocity, phi_step / dt_s);
             self.setpoint_pose = tool_down_pose(held_p, held_phi);
         }
         q
@@ -469,7 +493,11 @@ mod tests {
     }
 
     /// Run a fixed-target move from rest and check straightness, limits, arrival, no overshoot.
-    fn check_straight_move(from: Vector3<f64>, to: Vector3<f64>, limits: ControllerLimits) -> usize {
+    fn check_straight_move(
+        from: Vector3<f64>,
+        to: Vector3<f64>,
+        limits: ControllerLimits,
+    ) -> usize {
         let mut c = CartesianController::new(limits, from, 0.0);
         c.set_target(to, 0.0);
         let seg = to - from;
@@ -483,13 +511,28 @@ mod tests {
             let rel = p - from;
             let s = rel.dot(&dir);
             let off_line = (rel - dir * s).norm();
-            assert!(off_line <= 1e-9 * len.max(1.0), "step {k}: {off_line} m off the segment");
+            assert!(
+                off_line <= 1e-9 * len.max(1.0),
+                "step {k}: {off_line} m off the segment"
+            );
             assert!(s <= len + 1e-12, "step {k}: overshoot {} m", s - len);
-            assert!(s >= s_prev - 1e-15, "step {k}: moved backwards {s} {s_prev} {len} {:?} {:?}", c.velocity_m_s(), p - to);
+            assert!(
+                s >= s_prev - 1e-15,
+                "step {k}: moved backwards {s} {s_prev} {len} {:?} {:?}",
+                c.velocity_m_s(),
+                p - to
+            );
             let v = c.velocity_m_s();
-            assert!(v.norm() <= limits.max_speed_m_s * (1.0 + tol), "step {k}: speed {}", v.norm());
+            assert!(
+                v.norm() <= limits.max_speed_m_s * (1.0 + tol),
+                "step {k}: speed {}",
+                v.norm()
+            );
             let acc = (v - v_prev).norm() / DT;
-            assert!(acc <= limits.max_accel_m_s2 * (1.0 + tol), "step {k}: accel {acc}");
+            assert!(
+                acc <= limits.max_accel_m_s2 * (1.0 + tol),
+                "step {k}: accel {acc}"
+            );
             v_prev = v;
             s_prev = s;
             if p == to && v == Vector3::zeros() {
@@ -504,8 +547,16 @@ mod tests {
         let lim = ControllerLimits::default();
         let mut rng = TestRng::new(3);
         for _ in 0..200 {
-            let a = Vector3::new(rng.uniform(0.0, 1.2), rng.uniform(-1.7, 1.7), rng.uniform(0.6, 2.1));
-            let b = Vector3::new(rng.uniform(0.0, 1.2), rng.uniform(-1.7, 1.7), rng.uniform(0.6, 2.1));
+            let a = Vector3::new(
+                rng.uniform(0.0, 1.2),
+                rng.uniform(-1.7, 1.7),
+                rng.uniform(0.6, 2.1),
+            );
+            let b = Vector3::new(
+                rng.uniform(0.0, 1.2),
+                rng.uniform(-1.7, 1.7),
+                rng.uniform(0.6, 2.1),
+            );
             check_straight_move(a, b, lim);
         }
         // Tiny moves (shorter than one accel step) and exact trapezoid timing on a 1 m move:
@@ -524,8 +575,12 @@ mod tests {
         let mut w_prev = 0.0;
         for k in 0..24_000 {
             if k % 10 == 0 {
-                let t = Vector3::new(rng.uniform(0.0, 1.2), rng.uniform(-1.7, 1.7), rng.uniform(0.6, 2.1));
-                c.set_target(t, rng.uniform(-3.14, 3.14));
+                let t = Vector3::new(
+                    rng.uniform(0.0, 1.2),
+                    rng.uniform(-1.7, 1.7),
+                    rng.uniform(0.6, 2.1),
+                );
+                c.set_target(t, rng.uniform(-std::f64::consts::PI, std::f64::consts::PI));
             }
             c.step(DT);
             let v = c.velocity_m_s();
@@ -555,14 +610,22 @@ mod tests {
         let mut prev = -3.0;
         for _ in 0..10_000 {
             let (_, phi) = c.step(DT);
-            assert!(phi <= 3.0 && phi >= prev, "{phi} {prev} {}", c.phi_rate_rad_s());
+            assert!(
+                phi <= 3.0 && phi >= prev,
+                "{phi} {prev} {}",
+                c.phi_rate_rad_s()
+            );
             prev = phi;
         }
         assert_eq!(c.phi_rad(), 3.0);
     }
 
     fn drive() -> ArmDrive {
-        ArmDrive::new(Arm::default_m20id25(), ControllerLimits::default(), DriveConfig::default())
+        ArmDrive::new(
+            Arm::default_m20id25(),
+            ControllerLimits::default(),
+            DriveConfig::default(),
+        )
     }
 
     #[test]
@@ -577,7 +640,10 @@ mod tests {
             let q_prev = d.q();
             let q = d.step(DT);
             for i in 0..6 {
-                assert!((q[i] - q_prev[i]).abs() <= max_speed[i] * DT * (1.0 + 1e-12), "joint {i}");
+                assert!(
+                    (q[i] - q_prev[i]).abs() <= max_speed[i] * DT * (1.0 + 1e-12),
+                    "joint {i}"
+                );
             }
             assert!(d.arm().working_range().contains(&q));
             worst_tracking = worst_tracking.max(d.tracking_error().0);
@@ -596,7 +662,11 @@ mod tests {
     fn joint_speed_limit_holds_for_a_fast_wrist_command() {
         // Ask for phi to flip faster than J6 can turn: the drive must clamp, never exceed.
         let arm = Arm::default_m20id25();
-        let limits = ControllerLimits { max_phi_rate_rad_s: 100.0, max_phi_accel_rad_s2: 1e5, ..Default::default() };
+        let limits = ControllerLimits {
+            max_phi_rate_rad_s: 100.0,
+            max_phi_accel_rad_s2: 1e5,
+            ..Default::default()
+        };
         let mut d = ArmDrive::new(arm, limits, DriveConfig::default());
         d.set_target(d.controller().position_m(), 3.0);
         let max_speed = *d.arm().max_speeds_rad_s();
@@ -622,7 +692,9 @@ mod tests {
     fn drive_follows_the_expert_path_for_every_pallet() {
         let arm = Arm::default_m20id25();
         let high = |p: Vector3<f64>| {
-            let h = arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z).expect("grip reachable");
+            let h = arm
+                .max_tool_down_height_m(p.x, p.y, 0.0, p.z)
+                .expect("grip reachable");
             Vector3::new(p.x, p.y, (h - 0.05).min(2.0))
         };
         for i in 0..20 {
@@ -646,7 +718,11 @@ mod tests {
                 for _ in 0..(4.0 / DT) as usize {
                     d.step(DT);
                     worst = worst.max(d.tracking_error().0);
-                    assert!(!d.is_holding(), "pallet {i} waypoint {w:?}: holding at {:?}", d.q());
+                    assert!(
+                        !d.is_holding(),
+                        "pallet {i} waypoint {w:?}: holding at {:?}",
+                        d.q()
+                    );
                 }
                 let err = (d.flange_pose().translation.vector - w).norm();
                 assert!(err < 1e-6, "pallet {i} waypoint {w:?}: error {err}");
@@ -672,9 +748,16 @@ mod tests {
         // rotation weighted 10 m/rad, keeps the tool down and gives up about 0.12 m of
         // position (mostly xy, toward the base); the setpoint waits max_lag_m ahead.
         let short = (d.flange_pose().translation.vector - Vector3::new(far.x, far.y, 2.0)).norm();
-        assert!(short > 0.05 && short < 0.3, "flange {short} m from the target");
+        assert!(
+            short > 0.05 && short < 0.3,
+            "flange {short} m from the target"
+        );
         assert!(ep <= d.config().max_lag_m * (1.0 + 1e-9), "lag {ep}");
-        assert!(tool_tilt_rad(&d.flange_pose()) < 1e-3, "tilt {}", tool_tilt_rad(&d.flange_pose()));
+        assert!(
+            tool_tilt_rad(&d.flange_pose()) < 1e-3,
+            "tilt {}",
+            tool_tilt_rad(&d.flange_pose())
+        );
         let reachable = far + Vector3::new(0.0, 0.0, 0.3);
         d.set_target(reachable, 0.0);
         for _ in 0..(4.0 / DT) as usize {
@@ -696,7 +779,11 @@ mod tests {
             for p in [pick_target(i), place_target(i)] {
                 let sol = arm.ik_tool_down(&p, 0.0, &opts).unwrap();
                 let frames = arm.joint_frames(&sol.q);
-                for c in arm.link_capsules().iter().filter(|c| c.frame_index >= 2 && c.name != "flange") {
+                for c in arm
+                    .link_capsules()
+                    .iter()
+                    .filter(|c| c.frame_index >= 2 && c.name != "flange")
+                {
                     let f = &frames[c.frame_index];
                     let z = (f * c.a).z.min((f * c.b).z) - c.radius_m - p.z;
                     lowest = lowest.min(z);
@@ -728,8 +815,12 @@ mod tests {
         let n = 240 * 600;
         for k in 0..n {
             if k % 240 == 0 {
-                let t = Vector3::new(rng.uniform(0.0, 1.2), rng.uniform(-1.7, 1.7), rng.uniform(0.6, 2.1));
-                d.set_target(t, rng.uniform(-3.14, 3.14));
+                let t = Vector3::new(
+                    rng.uniform(0.0, 1.2),
+                    rng.uniform(-1.7, 1.7),
+                    rng.uniform(0.6, 2.1),
+                );
+                d.set_target(t, rng.uniform(-std::f64::consts::PI, std::f64::consts::PI));
             }
             let q_prev = d.q();
             let q = d.step(DT);
@@ -757,7 +848,12 @@ mod tests {
                     d.step(DT);
                 }
                 let err = (d.flange_pose().translation.vector - p).norm();
-                assert!(err < 1e-6, "pallet {i} target {p:?}: error {err} m q {:?} pose {:?}", d.q(), d.flange_pose().translation);
+                assert!(
+                    err < 1e-6,
+                    "pallet {i} target {p:?}: error {err} m q {:?} pose {:?}",
+                    d.q(),
+                    d.flange_pose().translation
+                );
                 assert!(tool_tilt_rad(&d.flange_pose()) < 1e-6);
             }
         }
@@ -771,7 +867,11 @@ mod tests {
             let mut trace = Vec::new();
             for k in 0..2400 {
                 if k % 10 == 0 {
-                    let t = Vector3::new(rng.uniform(0.3, 0.9), rng.uniform(-1.0, 1.0), rng.uniform(0.9, 1.6));
+                    let t = Vector3::new(
+                        rng.uniform(0.3, 0.9),
+                        rng.uniform(-1.0, 1.0),
+                        rng.uniform(0.9, 1.6),
+                    );
                     d.set_target(t, rng.uniform(-1.0, 1.0));
                 }
                 trace.push(d.step(DT));
@@ -801,7 +901,14 @@ mod tests {
         let arm = Arm::default_m20id25();
         let mut rng = TestRng::new(1);
         let qs: Vec<JointVector> = (0..1000)
-            .map(|_| std::array::from_fn(|i| rng.uniform(arm.lower_limits_rad()[i] * 0.9, arm.upper_limits_rad()[i] * 0.9)))
+            .map(|_| {
+                std::array::from_fn(|i| {
+                    rng.uniform(
+                        arm.lower_limits_rad()[i] * 0.9,
+                        arm.upper_limits_rad()[i] * 0.9,
+                    )
+                })
+            })
             .collect();
         let n = 200_000;
         let t = Instant::now();
@@ -809,25 +916,36 @@ mod tests {
         for k in 0..n {
             acc += arm.fk(&qs[k % 1000]).translation.x;
         }
-        println!("fk: {:.3} us/call ({acc:.1})", t.elapsed().as_secs_f64() * 1e6 / n as f64);
+        println!(
+            "fk: {:.3} us/call ({acc:.1})",
+            t.elapsed().as_secs_f64() * 1e6 / n as f64
+        );
         let t = Instant::now();
         for k in 0..n {
             acc += arm.fk_jacobian(&qs[k % 1000]).1[(0, 0)];
         }
-        println!("fk+jacobian: {:.3} us/call ({acc:.1})", t.elapsed().as_secs_f64() * 1e6 / n as f64);
+        println!(
+            "fk+jacobian: {:.3} us/call ({acc:.1})",
+            t.elapsed().as_secs_f64() * 1e6 / n as f64
+        );
 
         // IK from a warm start 0.3 rad away, and cold from the tool-down seed.
         let opts = IkOptions::default();
         let targets: Vec<_> = qs.iter().map(|q| arm.fk(q)).collect();
-        let seeds: Vec<JointVector> =
-            qs.iter().map(|q| std::array::from_fn(|i| q[i] + rng.uniform(-0.3, 0.3))).collect();
+        let seeds: Vec<JointVector> = qs
+            .iter()
+            .map(|q| std::array::from_fn(|i| q[i] + rng.uniform(-0.3, 0.3)))
+            .collect();
         let t = Instant::now();
         let mut iters = 0;
         let mut worst = (0.0f64, 0.0f64);
         for k in 0..20_000 {
             let sol = arm.ik(&targets[k % 1000], &seeds[k % 1000], &opts).unwrap();
             iters += sol.iterations;
-            worst = (worst.0.max(sol.position_error_m), worst.1.max(sol.rotation_error_rad));
+            worst = (
+                worst.0.max(sol.position_error_m),
+                worst.1.max(sol.rotation_error_rad),
+            );
         }
         println!(
             "ik warm (0.3 rad): {:.3} us/call, {:.2} iterations/call, worst {:.2e} m {:.2e} rad",
@@ -836,11 +954,16 @@ mod tests {
             worst.0,
             worst.1
         );
-        let grips: Vec<_> = (0..20).flat_map(|i| [pick_target(i), place_target(i)]).collect();
+        let grips: Vec<_> = (0..20)
+            .flat_map(|i| [pick_target(i), place_target(i)])
+            .collect();
         let t = Instant::now();
         let mut iters = 0;
         for k in 0..20_000 {
-            iters += arm.ik_tool_down(&grips[k % 40], 0.0, &opts).unwrap().iterations;
+            iters += arm
+                .ik_tool_down(&grips[k % 40], 0.0, &opts)
+                .unwrap()
+                .iterations;
         }
         println!(
             "ik cold tool-down from the seed (40 grip targets): {:.3} us/call, {:.2} iterations/call",
@@ -848,16 +971,23 @@ mod tests {
             iters as f64 / 20_000.0
         );
 
+        println!("home q {:?}, reach {:.4} m", arm.home_q(), arm.reach_m());
         let mut d = ArmDrive::new(arm, ControllerLimits::default(), DriveConfig::default());
         let n = 240 * 200;
         let t = Instant::now();
         for k in 0..n {
             if k % 10 == 0 {
                 let g = grips[(k / 600) % 40];
-                d.set_target(g + Vector3::new(0.0, 0.0, 0.112 * ((k / 240) % 3) as f64), 0.0);
+                d.set_target(
+                    g + Vector3::new(0.0, 0.0, 0.112 * ((k / 240) % 3) as f64),
+                    0.0,
+                );
             }
             d.step(DT);
         }
-        println!("ArmDrive::step: {:.3} us/call", t.elapsed().as_secs_f64() * 1e6 / n as f64);
+        println!(
+            "ArmDrive::step: {:.3} us/call",
+            t.elapsed().as_secs_f64() * 1e6 / n as f64
+        );
     }
 }

@@ -10,9 +10,7 @@
 //! [`tool_down_pose`]. Everything here uses fixed-size nalgebra types; no call allocates except
 //! [`Arm::new`].
 
-use nalgebra::{
-    Isometry3, Matrix6, Point3, Translation3, Unit, UnitQuaternion, Vector3, Vector6,
-};
+use nalgebra::{Isometry3, Matrix6, Point3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
 use serde::Deserialize;
 
 use super::spec::{NUM_JOINTS, RobotSpec, SpecError};
@@ -40,8 +38,8 @@ pub fn tool_down_rotation(phi_rad: f64) -> UnitQuaternion<f64> {
 /// `R * Ry(pi)^T`, in (-pi, pi]. For a tilted flange this is still the rotation "about the palm
 /// axis" as seen from above (swing-twist decomposition about z).
 pub fn phi_of(pose: &Isometry3<f64>) -> f64 {
-    let q = pose.rotation
-        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::PI);
+    let q =
+        pose.rotation * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::PI);
     let m = q.to_rotation_matrix();
     let m = m.matrix();
     (m[(1, 0)] - m[(0, 1)]).atan2(m[(0, 0)] + m[(1, 1)])
@@ -117,13 +115,20 @@ pub enum IkError {
          best: position error {:.6} m, rotation error {:.6} rad after {} iterations",
         best.position_error_m, best.rotation_error_rad, best.iterations
     )]
-    OutOfReach { distance_m: f64, reach_m: f64, best: IkSolution },
+    OutOfReach {
+        distance_m: f64,
+        reach_m: f64,
+        best: IkSolution,
+    },
     #[error(
         "IK stopped against the limit of joint {} (index {joint_index}); best: position error {:.6} m, \
          rotation error {:.6} rad after {} iterations",
         joint_index + 1, best.position_error_m, best.rotation_error_rad, best.iterations
     )]
-    JointLimit { joint_index: usize, best: IkSolution },
+    JointLimit {
+        joint_index: usize,
+        best: IkSolution,
+    },
     #[error(
         "IK did not converge: position error {:.6} m, rotation error {:.6} rad after {} iterations",
         best.position_error_m, best.rotation_error_rad, best.iterations
@@ -142,6 +147,17 @@ impl IkError {
     }
 }
 
+/// Parameters of one [`Arm::dls_step`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DlsParams {
+    /// Damping lambda (m or rad, as the error).
+    pub damping: f64,
+    /// Largest change of any joint, rad (the whole step is scaled).
+    pub max_step_rad: f64,
+    /// Weight of the rotation rows against the position rows, m per rad.
+    pub rotation_weight_m_per_rad: f64,
+}
+
 /// Per-joint lower and upper bounds, rad.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointRange {
@@ -155,8 +171,8 @@ impl JointRange {
     }
 
     pub fn clamp(&self, q: &mut JointVector) {
-        for i in 0..NUM_JOINTS {
-            q[i] = q[i].clamp(self.lower_rad[i], self.upper_rad[i]);
+        for ((v, lo), hi) in q.iter_mut().zip(&self.lower_rad).zip(&self.upper_rad) {
+            *v = v.clamp(*lo, *hi);
         }
     }
 }
@@ -235,7 +251,12 @@ impl Arm {
     fn solve_home_q(&self) -> Result<IkSolution, IkError> {
         let h = &self.spec.home;
         let target = tool_down_pose(Vector3::from(h.position_m), h.phi_rad);
-        self.ik_in_range(&target, &h.seed_rad, &IkOptions::default(), &self.working_range)
+        self.ik_in_range(
+            &target,
+            &h.seed_rad,
+            &IkOptions::default(),
+            &self.working_range,
+        )
     }
 
     /// Build without validation; `home_q` is the seed until solved.
@@ -321,7 +342,10 @@ impl Arm {
 
     /// Pedestal collision cylinder: (height above the floor, radius), m; axis is world z.
     pub fn pedestal_height_radius_m(&self) -> (f64, f64) {
-        (self.spec.base.pedestal_height_m, self.spec.base.pedestal_radius_m)
+        (
+            self.spec.base.pedestal_height_m,
+            self.spec.base.pedestal_radius_m,
+        )
     }
 
     /// Hard joint limits.
@@ -400,9 +424,9 @@ impl Arm {
         let flange = frames[NUM_JOINTS - 1] * self.flange;
         let p = flange.translation.vector;
         let mut jac = Matrix6::zeros();
-        for i in 0..NUM_JOINTS {
-            let z = frames[i].rotation * self.axis[i].into_inner();
-            let v = z.cross(&(p - frames[i].translation.vector));
+        for (i, (frame, axis)) in frames.iter().zip(&self.axis).enumerate() {
+            let z = frame.rotation * axis.into_inner();
+            let v = z.cross(&(p - frame.translation.vector));
             jac.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
             jac.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
         }
@@ -423,15 +447,21 @@ impl Arm {
         q: &JointVector,
         jac: &Matrix6<f64>,
         error: &Vector6<f64>,
-        damping: f64,
-        max_step_rad: f64,
-        rotation_weight_m_per_rad: f64,
+        params: &DlsParams,
         range: &JointRange,
     ) -> JointVector {
+        let DlsParams {
+            damping,
+            max_step_rad,
+            rotation_weight_m_per_rad,
+        } = *params;
         let mut jac = *jac;
         let mut error = *error;
-        jac.fixed_rows_mut::<3>(3).scale_mut(rotation_weight_m_per_rad);
-        error.fixed_rows_mut::<3>(3).scale_mut(rotation_weight_m_per_rad);
+        jac.fixed_rows_mut::<3>(3)
+            .scale_mut(rotation_weight_m_per_rad);
+        error
+            .fixed_rows_mut::<3>(3)
+            .scale_mut(rotation_weight_m_per_rad);
         let error = &error;
         let mut dq = Vector6::zeros();
         // At most two passes: solve, freeze joints pinned at a limit, solve again.
@@ -497,7 +527,7 @@ impl Arm {
         };
         let mut total_iterations = best.iterations;
         // SplitMix64 over a fixed state: the same restarts for every call.
-        let mut state: u64 = 0x5EED_0F_1C_u64;
+        let mut state: u64 = 0x5EED_0F1C_u64;
         let mut next_unit = || {
             state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
             let mut z = state;
@@ -555,7 +585,12 @@ impl Arm {
                 return Ok(best);
             }
             iterations += 1;
-            let dq = self.dls_step(&q, &jac, &err, damping, opts.max_step_rad, 1.0, range);
+            let params = DlsParams {
+                damping,
+                max_step_rad: opts.max_step_rad,
+                rotation_weight_m_per_rad: 1.0,
+            };
+            let dq = self.dls_step(&q, &jac, &err, &params, range);
             let mut q_new = q;
             for i in 0..NUM_JOINTS {
                 q_new[i] += dq[i];
@@ -586,7 +621,12 @@ impl Arm {
         Err(best)
     }
 
-    fn classify_failure(&self, target: &Isometry3<f64>, best: IkSolution, range: &JointRange) -> IkError {
+    fn classify_failure(
+        &self,
+        target: &Isometry3<f64>,
+        best: IkSolution,
+        range: &JointRange,
+    ) -> IkError {
         // Shoulder position with J1 turned toward the target (J1 is the world z axis).
         let p = target.translation.vector;
         let mut q_toward = [0.0; NUM_JOINTS];
@@ -594,7 +634,11 @@ impl Arm {
         let shoulder = self.joint_frames(&q_toward)[1].translation.vector;
         let distance_m = (p - shoulder).norm();
         if distance_m > self.reach_m {
-            return IkError::OutOfReach { distance_m, reach_m: self.reach_m, best };
+            return IkError::OutOfReach {
+                distance_m,
+                reach_m: self.reach_m,
+                best,
+            };
         }
         let margin = 1e-6;
         if let Some(joint_index) = (0..NUM_JOINTS).find(|&i| {
@@ -625,15 +669,29 @@ impl Arm {
         opts: &IkOptions,
     ) -> Result<IkSolution, IkError> {
         let seed = self.tool_down_seed(position_m, phi_rad);
-        self.ik_in_range(&tool_down_pose(*position_m, phi_rad), &seed, opts, &self.working_range)
+        self.ik_in_range(
+            &tool_down_pose(*position_m, phi_rad),
+            &seed,
+            opts,
+            &self.working_range,
+        )
     }
 
     /// Highest flange z at which the tool-down pose above (x, y) is solvable within the
     /// working range (bisection over z from `z_low_m`, 0.1 mm resolution), or `None` when even
     /// `z_low_m` is not. For planning waypoints: a far target high up is out of reach.
-    pub fn max_tool_down_height_m(&self, x_m: f64, y_m: f64, phi_rad: f64, z_low_m: f64) -> Option<f64> {
+    pub fn max_tool_down_height_m(
+        &self,
+        x_m: f64,
+        y_m: f64,
+        phi_rad: f64,
+        z_low_m: f64,
+    ) -> Option<f64> {
         let opts = IkOptions::default();
-        let ok = |z: f64| self.ik_tool_down(&Vector3::new(x_m, y_m, z), phi_rad, &opts).is_ok();
+        let ok = |z: f64| {
+            self.ik_tool_down(&Vector3::new(x_m, y_m, z), phi_rad, &opts)
+                .is_ok()
+        };
         if !ok(z_low_m) {
             return None;
         }
@@ -687,7 +745,10 @@ pub(crate) mod tests {
         let y = -0.08509 + 0.01753 + 0.03962 - 0.05588 + 0.05207;
         let z = J1_Z + 0.26797 + 0.84098 + 0.24596;
         let expected = Vector3::new(x, y, z);
-        assert!((pose.translation.vector - expected).norm() < 1e-12, "{pose}");
+        assert!(
+            (pose.translation.vector - expected).norm() < 1e-12,
+            "{pose}"
+        );
         // Flange z (tool axis) along world +x at q = 0 (J6 origin is rotated pi/2 about y).
         let tool_z = pose.rotation * Vector3::z();
         assert!((tool_z - Vector3::x()).norm() < 1e-12);
@@ -706,7 +767,10 @@ pub(crate) mod tests {
         let z = J1_Z + 0.26797 + 0.84098 + 0.24596 - 0.08407;
         // Rotating J1's frame by +90 deg about z: x1 -> world y, y1 -> world -x.
         let expected = Vector3::new(-lat, fwd, z);
-        assert!((pose.translation.vector - expected).norm() < 1e-12, "{pose}");
+        assert!(
+            (pose.translation.vector - expected).norm() < 1e-12,
+            "{pose}"
+        );
         assert!(tool_tilt_rad(&pose) < 1e-12);
         // phi = J1 - J6 when J4 = 0.
         assert!((phi_of(&pose) - FRAC_PI_2).abs() < 1e-12);
@@ -735,7 +799,9 @@ pub(crate) mod tests {
         assert!(frames[0].translation.vector.xy().norm() < 1e-12);
         assert!((frames[0].translation.z - J1_Z).abs() < 1e-12);
         // The last frame is the flange (identity flange offset).
-        assert!((frames[5].translation.vector - arm.fk(&[0.0; 6]).translation.vector).norm() < 1e-12);
+        assert!(
+            (frames[5].translation.vector - arm.fk(&[0.0; 6]).translation.vector).norm() < 1e-12
+        );
     }
 
     #[test]
@@ -770,7 +836,10 @@ pub(crate) mod tests {
         let mut worst = (0.0f64, 0.0f64);
         for trial in 0..300 {
             let q_true: JointVector = std::array::from_fn(|i| {
-                rng.uniform(arm.lower_limits_rad()[i] * 0.9, arm.upper_limits_rad()[i] * 0.9)
+                rng.uniform(
+                    arm.lower_limits_rad()[i] * 0.9,
+                    arm.upper_limits_rad()[i] * 0.9,
+                )
             });
             let target = arm.fk(&q_true);
             // Warm start a few tenths of a radian away, as a controller would.
@@ -792,10 +861,15 @@ pub(crate) mod tests {
     fn ik_reports_out_of_reach() {
         let arm = arm();
         let target = tool_down_pose(Vector3::new(2.5, 0.0, 1.2), 0.0);
-        let err = arm.ik(&target, &arm.home_q(), &IkOptions::default()).unwrap_err();
+        let err = arm
+            .ik(&target, &arm.home_q(), &IkOptions::default())
+            .unwrap_err();
         assert!(matches!(err, IkError::OutOfReach { .. }), "{err}");
         // It got as close as it could: about 2.5 - reach - J2 offset away.
-        assert!(err.best().position_error_m > 0.5 && err.best().position_error_m < 0.8, "{err}");
+        assert!(
+            err.best().position_error_m > 0.5 && err.best().position_error_m < 0.8,
+            "{err}"
+        );
         assert!(arm.within_limits(&err.best().q));
     }
 
@@ -815,13 +889,21 @@ pub(crate) mod tests {
     /// WORKCELL.md "Cell layout": flange gripping targets of pallet i at the pick and the place.
     pub(crate) fn pick_target(i: usize) -> Vector3<f64> {
         let (layer, c, r) = ((i / 4) as f64, (i % 2) as f64, ((i / 2) % 2) as f64);
-        Vector3::new(0.276225 + 0.59055 * c, 0.803275 + 0.6223 * r, 0.7343 + 0.1143 * layer)
+        Vector3::new(
+            0.276225 + 0.59055 * c,
+            0.803275 + 0.6223 * r,
+            0.7343 + 0.1143 * layer,
+        )
     }
 
     pub(crate) fn place_target(i: usize) -> Vector3<f64> {
         let (layer, c, r) = ((i / 4) as f64, (i % 2) as f64, ((i / 2) % 2) as f64);
         let m = 4.0 - layer;
-        Vector3::new(0.27623 + 0.59055 * c, -0.875 - 0.6223 * r, 0.7624 + 0.1143 * m)
+        Vector3::new(
+            0.27623 + 0.59055 * c,
+            -0.875 - 0.6223 * r,
+            0.7624 + 0.1143 * m,
+        )
     }
 
     /// Approach offset above grip height (WORKCELL.md "The expert").
@@ -881,10 +963,19 @@ pub(crate) mod tests {
         let arm = arm();
         for i in 0..4 {
             for (kind, p) in [("pick", pick_target(i)), ("place", place_target(i))] {
-                let h = arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z).expect("grip reachable");
-                println!("{kind} column {} row {}: max tool-down z {h:.4} m", i % 2, (i / 2) % 2);
+                let h = arm
+                    .max_tool_down_height_m(p.x, p.y, 0.0, p.z)
+                    .expect("grip reachable");
+                println!(
+                    "{kind} column {} row {}: max tool-down z {h:.4} m",
+                    i % 2,
+                    (i / 2) % 2
+                );
                 // Every column can rise at least 0.3 m above the top layer's approach point.
-                assert!(h > 0.7343 + 0.1143 * 4.0 + APPROACH_M + 0.3, "{kind} {i}: {h}");
+                assert!(
+                    h > 0.7343 + 0.1143 * 4.0 + APPROACH_M + 0.3,
+                    "{kind} {i}: {h}"
+                );
             }
         }
     }

@@ -8,10 +8,10 @@ mod spec;
 
 pub use controller::{ArmDrive, CartesianController, ControllerLimits, DriveConfig};
 pub use kinematics::{
-    Arm, BaseCapsule, IkError, IkOptions, IkSolution, JointVector, LinkCapsule, phi_of, pose_error,
-    tool_down_pose, tool_down_rotation, tool_tilt_rad,
+    Arm, BaseCapsule, DlsParams, IkError, IkOptions, IkSolution, JointRange, JointVector,
+    LinkCapsule, phi_of, pose_error, tool_down_pose, tool_down_rotation, tool_tilt_rad,
 };
 pub use spec::{
     BaseCapsuleSpec, BaseSpec, CapsuleSpec, FlangeSpec, HomeSpec, JointSpec, NUM_JOINTS, RobotSpec,
-    SpecError,
+    SpecError, WorkingRangeSpec,
 };

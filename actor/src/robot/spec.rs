@@ -121,7 +121,10 @@ pub enum SpecError {
 }
 
 fn invalid(field: impl Into<String>, problem: impl Into<String>) -> SpecError {
-    SpecError::Invalid { field: field.into(), problem: problem.into() }
+    SpecError::Invalid {
+        field: field.into(),
+        problem: problem.into(),
+    }
 }
 
 fn check_finite(field: &str, values: &[f64]) -> Result<(), SpecError> {
@@ -133,7 +136,10 @@ fn check_finite(field: &str, values: &[f64]) -> Result<(), SpecError> {
 
 fn check_positive(field: &str, value: f64) -> Result<(), SpecError> {
     if !(value.is_finite() && value > 0.0) {
-        return Err(invalid(field, format!("must be positive and finite, got {value}")));
+        return Err(invalid(
+            field,
+            format!("must be positive and finite, got {value}"),
+        ));
     }
     Ok(())
 }
@@ -181,7 +187,10 @@ impl RobotSpec {
         if self.joints.len() != NUM_JOINTS {
             return Err(invalid(
                 "joints",
-                format!("must list exactly {NUM_JOINTS} joints, got {}", self.joints.len()),
+                format!(
+                    "must list exactly {NUM_JOINTS} joints, got {}",
+                    self.joints.len()
+                ),
             ));
         }
         for (i, j) in self.joints.iter().enumerate() {
@@ -190,7 +199,10 @@ impl RobotSpec {
                 return Err(invalid(f("name"), "must not be empty"));
             }
             if self.joints[..i].iter().any(|k| k.name == j.name) {
-                return Err(invalid(f("name"), format!("duplicate joint name {:?}", j.name)));
+                return Err(invalid(
+                    f("name"),
+                    format!("duplicate joint name {:?}", j.name),
+                ));
             }
             check_finite(&f("origin_xyz_m"), &j.origin_xyz_m)?;
             check_finite(&f("origin_rpy_rad"), &j.origin_rpy_rad)?;
@@ -204,7 +216,10 @@ impl RobotSpec {
             if j.lower_rad >= j.upper_rad {
                 return Err(invalid(
                     f("upper_rad"),
-                    format!("must exceed lower_rad ({}), got {}", j.lower_rad, j.upper_rad),
+                    format!(
+                        "must exceed lower_rad ({}), got {}",
+                        j.lower_rad, j.upper_rad
+                    ),
                 ));
             }
             check_positive(&f("max_speed_rad_s"), j.max_speed_rad_s)?;
@@ -250,7 +265,10 @@ impl RobotSpec {
         check_finite("working_range.lower_rad", &wr.lower_rad)?;
         check_finite("working_range.upper_rad", &wr.upper_rad)?;
         for (i, j) in self.joints.iter().enumerate() {
-            if wr.lower_rad[i] < j.lower_rad || wr.lower_rad[i] >= wr.upper_rad[i] || wr.upper_rad[i] > j.upper_rad {
+            if wr.lower_rad[i] < j.lower_rad
+                || wr.lower_rad[i] >= wr.upper_rad[i]
+                || wr.upper_rad[i] > j.upper_rad
+            {
                 return Err(invalid(
                     format!("working_range.lower_rad[{i}]"),
                     format!(
@@ -295,7 +313,10 @@ mod tests {
 
     #[test]
     fn unknown_field_is_refused() {
-        let text = M20ID25_TOML.replace("pedestal_height_m = 0.7747", "pedestal_height_m = 0.7747\nbogus = 1");
+        let text = M20ID25_TOML.replace(
+            "pedestal_height_m = 0.7747",
+            "pedestal_height_m = 0.7747\nbogus = 1",
+        );
         let err = RobotSpec::from_toml_str(&text).unwrap_err();
         assert!(err.to_string().contains("bogus"), "{err}");
     }
@@ -309,7 +330,10 @@ mod tests {
 
     #[test]
     fn misplaced_base_names_the_field() {
-        let text = M20ID25_TOML.replace("origin_xyz_m = [-0.27534, -0.16999, 0.7747]", "origin_xyz_m = [0.0, 0.0, 0.7747]");
+        let text = M20ID25_TOML.replace(
+            "origin_xyz_m = [-0.27534, -0.16999, 0.7747]",
+            "origin_xyz_m = [0.0, 0.0, 0.7747]",
+        );
         let err = RobotSpec::from_toml_str(&text).unwrap_err();
         assert!(err.to_string().contains("base.origin_xyz_m"), "{err}");
     }
@@ -323,7 +347,10 @@ mod tests {
 
     #[test]
     fn unreachable_home_is_refused() {
-        let text = M20ID25_TOML.replace("position_m = [0.60, 0.0, 1.60]", "position_m = [3.0, 0.0, 1.60]");
+        let text = M20ID25_TOML.replace(
+            "position_m = [0.60, 0.0, 1.60]",
+            "position_m = [3.0, 0.0, 1.60]",
+        );
         let err = RobotSpec::from_toml_str(&text).unwrap_err();
         assert!(matches!(err, SpecError::HomeUnreachable(_)), "{err}");
     }
