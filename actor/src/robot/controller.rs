@@ -8,7 +8,9 @@
 use nalgebra::{Isometry3, Vector3, Vector6};
 use serde::Deserialize;
 
-use super::kinematics::{Arm, DlsParams, JointVector, phi_of, pose_error, tool_down_pose};
+use super::kinematics::{
+    Arm, DlsParams, IkError, IkOptions, JointVector, phi_of, pose_error, tool_down_pose,
+};
 use super::spec::NUM_JOINTS;
 
 /// Limits of the Cartesian setpoint (WORKCELL.md "Robot": 1.0 m/s, 4 m/s^2; the phi limits are
@@ -313,6 +315,16 @@ impl ArmDrive {
         self.holding = false;
     }
 
+    /// Put the arm at rest tool down at (position, phi), solved by [`Arm::ik_tool_down`] within
+    /// the working range (e.g. a perturbed start pose). On error the drive is unchanged.
+    pub fn reset_to_pose(&mut self, position_m: Vector3<f64>, phi_rad: f64) -> Result<(), IkError> {
+        let sol = self
+            .arm
+            .ik_tool_down(&position_m, phi_rad, &IkOptions::default())?;
+        self.reset(sol.q);
+        Ok(())
+    }
+
     /// Back to the home configuration, at rest.
     pub fn reset_home(&mut self) {
         self.reset(self.arm.home_q());
@@ -475,7 +487,7 @@ impl ArmDrive {
 #[cfg(test)]
 mod tests {
     use super::super::kinematics::tests::{TestRng, pick_target, place_target};
-    use super::super::kinematics::{IkOptions, phi_of, tool_tilt_rad};
+    use super::super::kinematics::{phi_of, tool_tilt_rad};
     use super::*;
 
     const DT: f64 = 1.0 / 240.0;
@@ -857,6 +869,23 @@ mod tests {
                 assert!(tool_tilt_rad(&d.flange_pose()) < 1e-6);
             }
         }
+    }
+
+    #[test]
+    fn reset_to_pose_starts_at_rest_there() {
+        let mut d = drive();
+        let p = Vector3::new(0.9, 0.4, 1.3);
+        d.reset_to_pose(p, 0.7).unwrap();
+        assert!((d.flange_pose().translation.vector - p).norm() < 1e-6);
+        assert!((phi_of(&d.flange_pose()) - 0.7).abs() < 1e-6);
+        assert!(d.controller().is_settled(1e-6, 1e-6));
+        d.step(DT);
+        assert!((d.flange_pose().translation.vector - p).norm() < 1e-6);
+        assert!(d.reset_to_pose(Vector3::new(3.0, 0.0, 1.0), 0.0).is_err());
+        assert!(
+            (d.flange_pose().translation.vector - p).norm() < 1e-6,
+            "unchanged on error"
+        );
     }
 
     #[test]
