@@ -595,8 +595,17 @@ fn draw_map(root: &DrawingArea<BitMapBackend<'_>, Shift>, trace: &RenderTrace, v
                 (q.0 - p.0).hypot(q.1 - p.1) < 0.08
             })
             .count() as i32;
-        chart.draw_series([EmptyElement::at(p)
-            + Text::new(format!("{label} (t = {:.1} s)", *k as f64 * trace.dt_s), (12, -10 + 20 * row), font(17))])?;
+        // Near the right edge the label goes to the left of the mark, so that it is not cut off.
+        let text = format!("{label} (t = {:.1} s)", *k as f64 * trace.dt_s);
+        let (tw, th) = root.estimate_text_size(&text, &font(17))?;
+        let (tw, th, y) = (tw as i32, th as i32, 20 * row);
+        let (x0, anchor_x, hpos) =
+            if p.0 > b.h0 + 0.72 * (b.h1 - b.h0) { (-12 - tw, -12, HPos::Right) } else { (12, 12, HPos::Left) };
+        // A light box under the text keeps it readable over pallets and paths.
+        let backing =
+            Rectangle::new([(x0 - 3, y - th / 2 - 2), (x0 + tw + 3, y + th / 2 + 2)], WHITE.mix(0.75).filled());
+        let label = Text::new(text, (anchor_x, y), font(17).pos(Pos::new(hpos, VPos::Center)));
+        chart.draw_series([EmptyElement::at(p) + backing + label])?;
     }
     if !trace.events.is_empty() {
         legend.push(("event (flange position)".into(), Swatch::Ring(EVENT_COLOUR)));
