@@ -208,7 +208,7 @@ pub enum DatasetError {
     Layout {
         path: PathBuf,
         #[source]
-        source: LayoutMismatch,
+        source: Box<LayoutMismatch>,
     },
     #[error("demonstrations {}: tensor `{tensor}` is missing", path.display())]
     MissingTensor { path: PathBuf, tensor: &'static str },
@@ -526,7 +526,7 @@ impl DemoDataset {
                     &meta.layout.hash(),
                     meta.layout.dim(),
                 )
-                .map_err(|source| DatasetError::Layout { path: p(), source })?;
+                .map_err(|source| DatasetError::Layout { path: p(), source: Box::new(source) })?;
         }
 
         // Tensors: dtype and shape, then content.
@@ -853,7 +853,7 @@ mod tests {
         let back = DemoDataset::read(&path, Some(&layout())).unwrap();
         assert_eq!(back, ds);
         assert_eq!(back.meta().extra.get("expert_version").map(String::as_str), Some("3"));
-        assert_eq!(back.episode(3).terminated, true);
+        assert!(back.episode(3).terminated);
         assert_eq!(back.dones().iter().filter(|&&d| d).count(), 2);
         // Same dataset, same bytes.
         assert_eq!(std::fs::read(&path).unwrap(), ds.to_bytes());
