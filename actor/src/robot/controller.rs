@@ -407,7 +407,6 @@ impl ArmDrive {
         self.q = q;
         let previous_pose = self.flange_pose;
         self.flange_pose = pose;
-        let _ = jac;
 
         // Keep the setpoint within reach of the arm.
         let actual_p = pose.translation.vector;

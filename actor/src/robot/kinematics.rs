@@ -566,7 +566,7 @@ impl Arm {
     ) -> Result<IkSolution, IkSolution> {
         let mut q = *seed;
         range.clamp(&mut q);
-        let (mut pose, mut jac) = self.fk_jacobian(&q);
+        let (pose, mut jac) = self.fk_jacobian(&q);
         let mut err = pose_error(target, &pose);
         let cost = |e: &Vector6<f64>| e.norm_squared();
         let mut damping = opts.min_damping;
@@ -600,7 +600,6 @@ impl Arm {
             let err_new = pose_error(target, &pose_new);
             if cost(&err_new) < cost(&err) {
                 q = q_new;
-                pose = pose_new;
                 jac = jac_new;
                 err = err_new;
                 damping = (damping * 0.1).max(opts.min_damping);
@@ -617,7 +616,6 @@ impl Arm {
         {
             return Ok(best);
         }
-        let _ = pose;
         Err(best)
     }
 
