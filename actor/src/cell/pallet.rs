@@ -1,0 +1,152 @@
+//! Pallet geometry: a base plate, four walls that form the nest, the tapered lower band that
+//! enters the nest of the pallet below, and the boss the gripper closes on. The local frame's
+//! origin is the centre of the pallet's underside, z up.
+//!
+//! Nesting works the way the real pallets do: the band of the upper pallet hangs inside the walls
+//! of the lower one (with `band_clearance_m` per side, and a draft of `band_taper_m` that guides
+//! it in), and the upper base plate rests on the lower wall tops, so the pitch is exactly
+//! `wall_top - band_height`.
+
+use crate::config::{PalletConfig, WearConfig};
+use rand::Rng;
+use rapier3d::prelude::*;
+
+/// One nesting-noise sphere in the pallet's local frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NestSphere {
+    pub centre: [f64; 3],
+    pub radius_m: f64,
+}
+
+/// The pallet's collision shape (shared by all pallets: the shape is immutable).
+pub fn pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
+    let h = p.band_height_m;
+    let (fx, fy) = (p.footprint_m[0] / 2.0, p.footprint_m[1] / 2.0);
+    let (bx, by) = band_half_extents(p);
+    let (t, tp) = (p.band_thickness_m, p.band_taper_m);
+    let v = |x: f64, y: f64, z: f64| Vector::new(x as Real, y as Real, z as Real);
+    let mut parts: Vec<(Pose, SharedShape)> = Vec::with_capacity(10);
+
+    // The band: four walls with a sloped outer face (the draft) and a vertical inner face.
+    for sx in [-1.0, 1.0] {
+        let pts = [
+            v(sx * bx, -by, h),
+            v(sx * bx, by, h),
+            v(sx * (bx - tp), -(by - tp), 0.0),
+            v(sx * (bx - tp), by - tp, 0.0),
+            v(sx * (bx - t), -(by - t), h),
+            v(sx * (bx - t), by - t, h),
+            v(sx * (bx - t), -(by - t), 0.0),
+            v(sx * (bx - t), by - t, 0.0),
+        ];
+        parts.push((Pose::IDENTITY, SharedShape::convex_hull(&pts).expect("band wall hull")));
+    }
+    for sy in [-1.0, 1.0] {
+        let pts = [
+            v(-bx, sy * by, h),
+            v(bx, sy * by, h),
+            v(-(bx - tp), sy * (by - tp), 0.0),
+            v(bx - tp, sy * (by - tp), 0.0),
+            v(-(bx - t), sy * (by - t), h),
+            v(bx - t, sy * (by - t), h),
+            v(-(bx - t), sy * (by - t), 0.0),
+            v(bx - t, sy * (by - t), 0.0),
+        ];
+        parts.push((Pose::IDENTITY, SharedShape::convex_hull(&pts).expect("band wall hull")));
+    }
+
+    // The base plate over the whole footprint.
+    let bt = p.base_plate_thickness_m;
+    parts.push((
+        Pose::from_translation(v(0.0, 0.0, h + bt / 2.0)),
+        SharedShape::cuboid(fx as Real, fy as Real, (bt / 2.0) as Real),
+    ));
+
+    // The walls of the nest, from the plate up to the wall top.
+    let (z0, z1) = (h + bt, p.wall_top_m(nesting_pitch_m));
+    let (wt, wh) = (p.wall_thickness_m, (z1 - z0) / 2.0);
+    let zc = (z0 + z1) / 2.0;
+    for sx in [-1.0, 1.0] {
+        parts.push((
+            Pose::from_translation(v(sx * (fx - wt / 2.0), 0.0, zc)),
+            SharedShape::cuboid((wt / 2.0) as Real, fy as Real, wh as Real),
+        ));
+    }
+    for sy in [-1.0, 1.0] {
+        parts.push((
+            Pose::from_translation(v(0.0, sy * (fy - wt / 2.0), zc)),
+            SharedShape::cuboid((fx - wt) as Real, (wt / 2.0) as Real, wh as Real),
+        ));
+    }
+
+    // The boss, a vertical cylinder on the plate (parry's cylinders stand on y: turn it to z).
+    let r = p.boss_diameter_m / 2.0;
+    parts.push((
+        Pose::from_parts(v(0.0, 0.0, z0 + p.boss_height_m / 2.0), Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)),
+        SharedShape::cylinder((p.boss_height_m / 2.0) as Real, r as Real),
+    ));
+    SharedShape::compound(parts)
+}
+
+/// Half extents of the band's outer face at its top.
+pub fn band_half_extents(p: &PalletConfig) -> (f64, f64) {
+    let inner = |f: f64| f / 2.0 - p.wall_thickness_m;
+    (inner(p.footprint_m[0]) - p.band_clearance_m, inner(p.footprint_m[1]) - p.band_clearance_m)
+}
+
+/// Height of the boss's top above the underside.
+pub fn boss_top_m(p: &PalletConfig) -> f64 {
+    p.band_height_m + p.base_plate_thickness_m + p.boss_height_m
+}
+
+/// Draws the nesting-noise spheres of one episode (thesis 3.2, Figure 3.2): each on a random band
+/// wall, at a random position with `sphere_edge_margin_m` from the wall's edges, protruding
+/// `sphere_protrusion_m` out of the wall's outer face, where they meet the nest of the pallet
+/// below.
+pub fn sample_nest_spheres(p: &PalletConfig, w: &WearConfig, rng: &mut impl Rng) -> Vec<NestSphere> {
+    let (bx, by) = band_half_extents(p);
+    let h = p.band_height_m;
+    let m = w.sphere_edge_margin_m;
+    let uniform = |rng: &mut dyn rand::RngCore, lo: f64, hi: f64| if hi > lo { rng.random_range(lo..hi) } else { lo };
+    (0..w.sphere_count)
+        .map(|_| {
+            let wall = rng.random_range(0..4u32);
+            let radius = uniform(rng, w.sphere_radius_m[0], w.sphere_radius_m[1]);
+            let protrusion = uniform(rng, w.sphere_protrusion_m[0], w.sphere_protrusion_m[1]);
+            let z = if h > 2.0 * m { uniform(rng, m, h - m) } else { h / 2.0 };
+            // Outer face at height z, between the tapered bottom and the top.
+            let inset = p.band_taper_m * (1.0 - z / h);
+            let half_len = if wall < 2 { by } else { bx } - inset;
+            let s = uniform(rng, -(half_len - m).max(0.0), (half_len - m).max(0.0));
+            let face = if wall < 2 { bx } else { by } - inset;
+            let d = face + protrusion - radius; // centre inside the wall, cap protruding
+            let sign = if wall % 2 == 0 { 1.0 } else { -1.0 };
+            let centre = if wall < 2 { [sign * d, s, z] } else { [s, sign * d, z] };
+            NestSphere { centre, radius_m: radius }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn spheres_protrude_within_bounds() {
+        let p = PalletConfig::default();
+        let w = WearConfig { sphere_count: 200, ..WearConfig::default() };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let spheres = sample_nest_spheres(&p, &w, &mut rng);
+        assert_eq!(spheres.len(), 200);
+        let (bx, by) = band_half_extents(&p);
+        for s in &spheres {
+            let [x, y, z] = s.centre;
+            assert!(z >= w.sphere_edge_margin_m - 1e-12 && z <= p.band_height_m - w.sphere_edge_margin_m + 1e-12);
+            let inset = p.band_taper_m * (1.0 - z / p.band_height_m);
+            // Outermost point of the sphere past the face, along the face's normal.
+            let out = (x.abs() + s.radius_m - (bx - inset)).max(y.abs() + s.radius_m - (by - inset));
+            assert!(out >= -1e-12 && out <= w.sphere_protrusion_m[1] + 1e-12, "protrusion {out}");
+        }
+    }
+}

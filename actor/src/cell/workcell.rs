@@ -1,0 +1,603 @@
+//! The `Workcell` facade: one rapier world with the stands, 20 pallets, the arm (kinematic links
+//! with collision capsules, driven through the Cartesian controller and inverse kinematics) and
+//! the gripper. It knows physics only: which pallet is active, where things start and what the
+//! noise is come from the task layer in a [`ResetSpec`], so the same spec always gives the same
+//! trajectory.
+//!
+//! A reset rebuilds the world from scratch. That costs well under a millisecond and makes an
+//! episode independent of everything simulated before it (warm-start impulses, contact caches
+//! and island order would otherwise leak across episodes and break bit-for-bit determinism).
+
+use super::gripper::{self, GripState};
+use super::layout;
+use super::pallet::{self, NestSphere};
+use super::parts::{Part, groups};
+use crate::config::WorkcellConfig;
+use crate::robot::{Arm, ArmDrive, ControllerLimits, DriveConfig, tool_down_pose};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+
+/// How an episode starts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResetSpec {
+    /// The pallet to move this episode.
+    pub active: u32,
+    /// Pose noise of each pick column (x m, y m, yaw rad), indexed by `column + 2 * row`.
+    pub column_offsets: [[f64; 3]; 4],
+    /// Friction of each pallet.
+    pub frictions: Vec<f64>,
+    /// Nesting-noise spheres on the active pallet's band.
+    pub spheres: Vec<NestSphere>,
+    /// Where the flange starts (tool down) and how.
+    pub start: StartState,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StartState {
+    /// Gripper open at this flange position and phi.
+    Free { flange: [f64; 3], phi: f64 },
+    /// The active pallet already held, lifted to this flange position (place-phase episodes).
+    Holding { flange: [f64; 3], phi: f64 },
+}
+
+/// What happened during one environment step, beyond the state.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepContacts {
+    /// Mean over the step's physics steps of the summed normal force of forbidden contacts (eq.
+    /// 3.9's N_t): robot or gripper against anything but the active pallet, and the active pallet
+    /// against anything but its support or its target.
+    pub forbidden_force_n: f64,
+    /// Mean normal force between the gripper and the active pallet.
+    pub gripper_force_n: f64,
+    /// The robot or gripper touched something other than the active pallet.
+    pub robot_collision: bool,
+    /// The grip engaged during this step.
+    pub grip_engaged: bool,
+    /// A closing failed during this step.
+    pub grip_failed: bool,
+    /// The held pallet was let go during this step.
+    pub released: bool,
+}
+
+struct Finger {
+    body: RigidBodyHandle,
+    collider: ColliderHandle,
+    joint: ImpulseJointHandle,
+}
+
+struct Link {
+    body: RigidBodyHandle,
+    frame: usize,
+    local: Pose,
+}
+
+pub struct Workcell {
+    cfg: WorkcellConfig,
+    world: PhysicsWorld,
+    pallet_shape: SharedShape,
+    drive: ArmDrive,
+    pallets: Vec<RigidBodyHandle>,
+    pallet_colliders: Vec<ColliderHandle>,
+    /// Where every pallet started this episode (for the displacement check).
+    start_poses: Vec<Isometry3<f64>>,
+    links: Vec<Link>,
+    palm: RigidBodyHandle,
+    fingers: Vec<Finger>,
+    grip_joint: Option<ImpulseJointHandle>,
+    grip: GripState,
+    active: u32,
+    /// The collider the active pallet may rest on at the pick, and the one it goes onto.
+    support: ColliderHandle,
+    target: ColliderHandle,
+    time_s: f64,
+    physics_steps: u64,
+    /// A release commanded since the last step, reported by the next one.
+    pending_release: bool,
+}
+
+/// Converts a nalgebra pose (f64, the kinematics) to rapier's (glam, f32).
+pub fn to_pose(iso: &Isometry3<f64>) -> Pose {
+    let t = iso.translation.vector;
+    let q = iso.rotation.quaternion();
+    Pose::from_parts(
+        Vector::new(t.x as Real, t.y as Real, t.z as Real),
+        Rotation::from_xyzw(q.i as Real, q.j as Real, q.k as Real, q.w as Real),
+    )
+}
+
+/// Converts a rapier pose to nalgebra.
+pub fn from_pose(p: &Pose) -> Isometry3<f64> {
+    let t = p.translation;
+    let r = p.rotation;
+    Isometry3::from_parts(
+        Translation3::new(t.x as f64, t.y as f64, t.z as f64),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.w as f64, r.x as f64, r.y as f64, r.z as f64)),
+    )
+}
+
+fn v(x: f64, y: f64, z: f64) -> Vector {
+    Vector::new(x as Real, y as Real, z as Real)
+}
+
+impl Workcell {
+    /// Builds a workcell; call [`Workcell::reset`] before stepping it.
+    pub fn new(cfg: WorkcellConfig) -> Result<Self, crate::CellError> {
+        cfg.validate()?;
+        let arm = Arm::default_m20id25();
+        let limits = ControllerLimits {
+            max_speed_m_s: cfg.motion.max_speed_m_s,
+            max_accel_m_s2: cfg.motion.max_accel_m_s2,
+            max_phi_rate_rad_s: cfg.motion.max_phi_rate_rad_s,
+            ..Default::default()
+        };
+        let drive = ArmDrive::new(arm, limits, DriveConfig::default());
+        let pallet_shape = pallet::pallet_shape(&cfg.pallet, cfg.layout.nesting_pitch_m);
+        let mut cell = Self {
+            cfg,
+            world: PhysicsWorld::default(),
+            pallet_shape,
+            drive,
+            pallets: Vec::new(),
+            pallet_colliders: Vec::new(),
+            start_poses: Vec::new(),
+            links: Vec::new(),
+            palm: RigidBodyHandle::invalid(),
+            fingers: Vec::new(),
+            grip_joint: None,
+            grip: GripState::Open,
+            active: 0,
+            support: ColliderHandle::invalid(),
+            target: ColliderHandle::invalid(),
+            time_s: 0.0,
+            physics_steps: 0,
+            pending_release: false,
+        };
+        let home = cell.cfg.layout.home_m;
+        cell.reset(&ResetSpec {
+            active: 16,
+            column_offsets: [[0.0; 3]; 4],
+            frictions: vec![cell.cfg.pallet.friction; cell.cfg.layout.pallet_count as usize],
+            spheres: Vec::new(),
+            start: StartState::Free { flange: home, phi: 0.0 },
+        })?;
+        Ok(cell)
+    }
+
+    pub fn config(&self) -> &WorkcellConfig {
+        &self.cfg
+    }
+
+    pub fn arm(&self) -> &Arm {
+        self.drive.arm()
+    }
+
+    /// Rebuilds the world for a new episode.
+    pub fn reset(&mut self, spec: &ResetSpec) -> Result<(), crate::CellError> {
+        let cfg = &self.cfg;
+        let n = cfg.layout.pallet_count;
+        if spec.active >= n {
+            return Err(crate::CellError::BadReset(format!("active pallet {} of {n}", spec.active)));
+        }
+        if spec.frictions.len() != n as usize {
+            return Err(crate::CellError::BadReset(format!("{} frictions for {n} pallets", spec.frictions.len())));
+        }
+        let mut world = PhysicsWorld::default();
+        let ip = &mut world.integration_parameters;
+        ip.dt = cfg.timing.physics_dt_s() as Real;
+        ip.num_solver_iterations = cfg.solver.num_solver_iterations as usize;
+        ip.normalized_allowed_linear_error = cfg.solver.allowed_linear_error_m as Real;
+        ip.normalized_prediction_distance = cfg.solver.prediction_distance_m as Real;
+        ip.contact_softness.natural_frequency = cfg.solver.contact_natural_frequency_hz as Real;
+        ip.contact_softness.damping_ratio = cfg.solver.contact_damping_ratio as Real;
+        world.gravity = v(0.0, 0.0, -9.81);
+
+        // Floor and stands.
+        let fixed = |world: &mut PhysicsWorld, pos: Vector, half: [f64; 3], part: Part| {
+            let body = world.insert_body(RigidBodyBuilder::fixed().translation(pos));
+            world.insert_collider(
+                ColliderBuilder::cuboid(half[0] as Real, half[1] as Real, half[2] as Real)
+                    .collision_groups(groups::world())
+                    .friction(0.6)
+                    .user_data(part.encode()),
+                Some(body),
+            )
+        };
+        fixed(&mut world, v(0.0, 0.0, -0.05), [5.0, 5.0, 0.05], Part::Floor);
+        let mut stand_colliders = [ColliderHandle::invalid(); 2];
+        for (side, top) in [(0u8, cfg.layout.pick_stand_top_m), (1, cfg.layout.place_stand_top_m)] {
+            let (a, b) = if side == 0 {
+                (layout::pick_target(&cfg.layout, 0), layout::pick_target(&cfg.layout, 3))
+            } else {
+                (layout::place_target(&cfg.layout, 0), layout::place_target(&cfg.layout, 3))
+            };
+            let c = (a + b) / 2.0;
+            let half = [(b.x - a.x).abs() / 2.0 + 0.35, (b.y - a.y).abs() / 2.0 + 0.35, top / 2.0];
+            stand_colliders[side as usize] = fixed(&mut world, v(c.x, c.y, top / 2.0), half, Part::Stand(side));
+        }
+
+        // Pallets: on the place stack those visited before the active one, the rest on the pick
+        // stack with their column's pose noise.
+        let placed = layout::pallets_already_placed(&cfg.layout, spec.active);
+        self.pallets.clear();
+        self.pallet_colliders.clear();
+        self.start_poses.clear();
+        for i in 0..n {
+            let pose = if placed[i as usize] {
+                Isometry3::translation(0.0, 0.0, 0.0) * Translation3::from(layout::place_seat(&cfg.layout, i))
+            } else {
+                let (_, c, r) = layout::slot_indices(i);
+                let [dx, dy, yaw] = spec.column_offsets[(c + 2 * r) as usize];
+                let seat = layout::pick_seat(&cfg.layout, i) + Vector3::new(dx, dy, 0.0);
+                Isometry3::new(seat, Vector3::z() * yaw)
+            };
+            let body = world.insert_body(
+                RigidBodyBuilder::dynamic()
+                    .pose(to_pose(&pose))
+                    .can_sleep(cfg.solver.allow_sleep),
+            );
+            // Pallets start at rest and fall asleep after a short quiet spell. (Bodies created
+            // asleep get no contacts and sink through one another when woken; putting them to
+            // sleep by hand trips rapier's island bookkeeping.)
+            world.bodies[body].activation_mut().time_until_sleep = cfg.solver.time_until_sleep_s as Real;
+            let collider = world.insert_collider(
+                ColliderBuilder::new(self.pallet_shape.clone())
+                    .mass(cfg.pallet.mass_kg as Real)
+                    .friction(spec.frictions[i as usize] as Real)
+                    .collision_groups(groups::pallets())
+                    .user_data(Part::Pallet(i as u8).encode()),
+                Some(body),
+            );
+            self.pallets.push(body);
+            self.pallet_colliders.push(collider);
+            self.start_poses.push(pose);
+        }
+        let active_body = self.pallets[spec.active as usize];
+        for s in &spec.spheres {
+            world.insert_collider(
+                ColliderBuilder::ball(s.radius_m as Real)
+                    .translation(v(s.centre[0], s.centre[1], s.centre[2]))
+                    .density(0.0)
+                    .friction(spec.frictions[spec.active as usize] as Real)
+                    .collision_groups(groups::pallets())
+                    .user_data(Part::Pallet(spec.active as u8).encode()),
+                Some(active_body),
+            );
+        }
+
+        // What the active pallet may touch without penalty: the one below it (or the stand) at
+        // the pick, and the one it nests onto (or the stand) at the place.
+        let (layer, c, r) = layout::slot_indices(spec.active);
+        self.support = if layer == 0 { stand_colliders[0] } else { self.pallet_colliders[(spec.active - 4) as usize] };
+        let place_layer = layout::place_layer(&cfg.layout, spec.active);
+        self.target = if place_layer == 0 {
+            stand_colliders[1]
+        } else {
+            // The pallet already in the place slot one layer down: same column and row, and its
+            // own place layer is one lower.
+            (0..n)
+                .find(|&j| {
+                    let (_, cj, rj) = layout::slot_indices(j);
+                    cj == c && rj == r && placed[j as usize] && layout::place_layer(&cfg.layout, j) + 1 == place_layer
+                })
+                .map(|j| self.pallet_colliders[j as usize])
+                .unwrap_or(stand_colliders[1])
+        };
+
+        // The robot: pedestal, kinematic links, palm and fingers.
+        let arm = self.drive.arm().clone();
+        let (ped_h, ped_r) = arm.pedestal_height_radius_m();
+        let ped_body = world.insert_body(RigidBodyBuilder::fixed().translation(v(0.0, 0.0, ped_h / 2.0)));
+        world.insert_collider(
+            ColliderBuilder::cylinder((ped_h / 2.0) as Real, ped_r as Real)
+                .rotation(Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+                .collision_groups(groups::pedestal())
+                .user_data(Part::Pedestal.encode()),
+            Some(ped_body),
+        );
+        for cap in arm.base_capsules() {
+            world.insert_collider(
+                ColliderBuilder::capsule_from_endpoints(v(cap.a.x, cap.a.y, cap.a.z - ped_h / 2.0), v(cap.b.x, cap.b.y, cap.b.z - ped_h / 2.0), cap.radius_m as Real)
+                    .collision_groups(groups::pedestal())
+                    .user_data(Part::Pedestal.encode()),
+                Some(ped_body),
+            );
+        }
+        let (flange0, phi0, holding) = match spec.start {
+            StartState::Free { flange, phi } => (flange, phi, false),
+            StartState::Holding { flange, phi } => (flange, phi, true),
+        };
+        let flange_pos = Vector3::from(flange0);
+        let q0 = arm
+            .ik(&tool_down_pose(flange_pos, phi0), &arm.home_q(), &Default::default())
+            .map_err(|e| crate::CellError::Unreachable(format!("start flange {flange0:?}: {e}")))?
+            .q;
+        self.drive.reset(q0);
+        let frames = arm.joint_frames(&q0);
+        self.links.clear();
+        for (k, cap) in arm.link_capsules().iter().enumerate() {
+            let body = world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_pose(&frames[cap.frame_index])));
+            let a = cap.a;
+            let b = cap.b;
+            world.insert_collider(
+                ColliderBuilder::capsule_from_endpoints(v(a.x, a.y, a.z), v(b.x, b.y, b.z), cap.radius_m as Real)
+                    .collision_groups(groups::robot())
+                    .user_data(Part::ArmLink(k as u8).encode()),
+                Some(body),
+            );
+            self.links.push(Link { body, frame: cap.frame_index, local: Pose::IDENTITY });
+        }
+
+        let g = &cfg.gripper;
+        let flange_iso = arm.fk(&q0);
+        self.palm = world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_pose(&flange_iso)));
+        // Palm body: a cylinder from the flange down to just above the pads. The flange's z axis
+        // points out of the tool (down); parry cylinders stand on y.
+        let palm_len = g.pad_top_below_flange_m - 0.02;
+        world.insert_collider(
+            ColliderBuilder::cylinder((palm_len / 2.0) as Real, (g.open_radius_m + g.pad_thickness_m + 0.006) as Real)
+                .translation(v(0.0, 0.0, palm_len / 2.0))
+                .rotation(Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
+                .collision_groups(groups::robot())
+                .user_data(Part::Palm.encode()),
+            Some(self.palm),
+        );
+        let boss_r = cfg.pallet.boss_diameter_m / 2.0;
+        let grip_offset = if holding {
+            let [dx, dy, _] = spec.column_offsets[(c + 2 * r) as usize];
+            Vector3::new(dx, dy, 0.0)
+        } else {
+            Vector3::zeros()
+        };
+        self.fingers.clear();
+        let pad_z = gripper::pad_centre_below_flange_m(g);
+        let pad_half_h = (g.pad_bottom_below_flange_m - g.pad_top_below_flange_m) / 2.0;
+        for i in 0..3 {
+            let u = gripper::finger_direction(i);
+            // The flange frame has z pointing down along the tool: pads sit at +z.
+            let anchor = u * (g.open_radius_m + g.pad_thickness_m / 2.0) + Vector3::z() * pad_z;
+            // In the palm frame a finger's yaw puts its local x along u.
+            let yaw = (u.y).atan2(u.x);
+            let stroke0 = if holding { gripper::stroke_touching(g, i, palm_frame_offset(&flange_iso, grip_offset), boss_r) } else { 0.0 };
+            let local = Isometry3::new(anchor - u * stroke0, Vector3::z() * yaw);
+            let body = world.insert_body(
+                RigidBodyBuilder::dynamic().pose(to_pose(&(flange_iso * local))).can_sleep(false),
+            );
+            let collider = world.insert_collider(
+                ColliderBuilder::cuboid((g.pad_thickness_m / 2.0) as Real, (g.pad_width_m / 2.0) as Real, pad_half_h as Real)
+                    .mass(g.finger_mass_kg as Real)
+                    .friction(g.friction as Real)
+                    .collision_groups(groups::robot())
+                    .user_data(Part::Finger(i as u8).encode()),
+                Some(body),
+            );
+            let joint = PrismaticJointBuilder::new(v(-1.0, 0.0, 0.0))
+                .local_anchor1(v(anchor.x, anchor.y, anchor.z))
+                .local_axis1(v(-u.x, -u.y, 0.0))
+                .local_anchor2(Vector::ZERO)
+                .local_axis2(v(-1.0, 0.0, 0.0))
+                .limits([0.0, g.stroke_m as Real])
+                .motor_velocity(if holding { g.finger_speed_m_s as Real } else { -(g.finger_speed_m_s as Real) }, 100.0)
+                .motor_max_force(g.grip_force_n as Real)
+                .contacts_enabled(false);
+            let joint = world.insert_impulse_joint(self.palm, body, joint);
+            self.fingers.push(Finger { body, collider, joint });
+        }
+
+        self.grip_joint = None;
+        self.grip = GripState::Open;
+        if holding {
+            // Hang the active pallet from the palm, offset as the blind grip left it.
+            let bottom = flange_iso.translation.vector - Vector3::z() * cfg.pallet.grip_height_above_bottom_m + grip_offset;
+            let yaw = spec.column_offsets[(c + 2 * r) as usize][2];
+            let pose = Isometry3::new(bottom, Vector3::z() * yaw);
+            let body = &mut world.bodies[active_body];
+            body.set_position(to_pose(&pose), true);
+            self.start_poses[spec.active as usize] = Isometry3::new(layout::pick_seat(&cfg.layout, spec.active), Vector3::zeros());
+            let rel = flange_iso.inverse() * pose;
+            let joint = FixedJointBuilder::new().local_frame1(to_pose(&rel)).local_frame2(Pose::IDENTITY).contacts_enabled(false);
+            self.grip_joint = Some(world.insert_impulse_joint(self.palm, active_body, joint));
+            self.grip = GripState::Holding;
+        }
+        self.world = world;
+        self.active = spec.active;
+        self.time_s = 0.0;
+        self.physics_steps = 0;
+        self.pending_release = false;
+        self.drive.set_target(flange_pos, phi0);
+        Ok(())
+    }
+
+    /// Sets the Cartesian target of the flange and the grip command.
+    pub fn command(&mut self, target: Vector3<f64>, phi: f64, close: bool) {
+        self.drive.set_target(target, phi);
+        match (self.grip, close) {
+            (GripState::Open | GripState::Opening, true) => {
+                self.grip = GripState::Closing { since_s: self.time_s };
+                self.drive_fingers(true);
+            }
+            (GripState::Closing { .. } | GripState::Failed, false) => {
+                self.grip = GripState::Opening;
+                self.drive_fingers(false);
+            }
+            (GripState::Holding, false) => {
+                if let Some(j) = self.grip_joint.take() {
+                    self.world.impulse_joints.remove(j, true);
+                }
+                self.grip = GripState::Opening;
+                self.drive_fingers(false);
+                self.pending_release = true;
+            }
+            _ => {}
+        }
+    }
+
+    fn drive_fingers(&mut self, close: bool) {
+        let g = &self.cfg.gripper;
+        let speed = if close { g.finger_speed_m_s } else { -g.finger_speed_m_s } as Real;
+        for f in &self.fingers {
+            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
+                j.data.set_motor_velocity(JointAxis::LinX, speed, 100.0);
+            }
+        }
+    }
+
+    /// Advances the physics by `n` steps and reports the contacts and grip events.
+    pub fn step(&mut self, n: u32) -> StepContacts {
+        let mut out = StepContacts::default();
+        if std::mem::take(&mut self.pending_release) {
+            out.released = true;
+        }
+        let dt = self.cfg.timing.physics_dt_s();
+        for _ in 0..n {
+            let q = self.drive.step(dt);
+            let frames = self.drive.arm().joint_frames(&q);
+            for link in &self.links {
+                let pose = to_pose(&frames[link.frame]) * link.local;
+                self.world.bodies[link.body].set_next_kinematic_position(pose);
+            }
+            let flange = self.drive.arm().fk(&q);
+            self.world.bodies[self.palm].set_next_kinematic_position(to_pose(&flange));
+            self.world.step();
+            self.time_s += dt;
+            self.physics_steps += 1;
+            self.account_contacts(&mut out, dt);
+            self.update_grip(&mut out, &flange);
+        }
+        out.forbidden_force_n /= n.max(1) as f64;
+        out.gripper_force_n /= n.max(1) as f64;
+        out
+    }
+
+    fn account_contacts(&self, out: &mut StepContacts, dt: f64) {
+        let active = Part::Pallet(self.active as u8);
+        let np = &self.world.narrow_phase;
+        let cs = &self.world.colliders;
+        let mut visit = |handle: ColliderHandle, from_robot: bool| {
+            for pair in np.contact_pairs_with(handle) {
+                if !pair.has_any_active_contact() {
+                    continue;
+                }
+                let other = if pair.collider1 == handle { pair.collider2 } else { pair.collider1 };
+                let Some(oc) = cs.get(other) else { continue };
+                let other_part = Part::decode(oc.user_data);
+                let force = pair.total_impulse_magnitude() as f64 / dt;
+                if from_robot {
+                    if other_part == active {
+                        out.gripper_force_n += force;
+                    } else if !other_part.is_robot() {
+                        out.forbidden_force_n += force;
+                        out.robot_collision = true;
+                    }
+                } else if other != self.support && other != self.target && !other_part.is_robot() {
+                    out.forbidden_force_n += force;
+                }
+            }
+        };
+        for (h, c) in cs.iter() {
+            let part = Part::decode(c.user_data);
+            if part.is_robot() {
+                visit(h, true);
+            } else if part == active {
+                visit(h, false);
+            }
+        }
+    }
+
+    fn update_grip(&mut self, out: &mut StepContacts, flange: &Isometry3<f64>) {
+        let GripState::Closing { since_s } = self.grip else { return };
+        let g = &self.cfg.gripper;
+        let active_collider = self.pallet_colliders[self.active as usize];
+        let touching = self
+            .fingers
+            .iter()
+            .filter(|f| {
+                self.world
+                    .narrow_phase
+                    .contact_pair(f.collider, active_collider)
+                    .is_some_and(|p| p.has_any_active_contact())
+            })
+            .count();
+        let pallet = self.pallet_pose(self.active);
+        let height_error = flange.translation.z - (pallet.translation.z + self.cfg.pallet.grip_height_above_bottom_m);
+        let at_height = height_error.abs() <= g.grip_height_tolerance_m;
+        if touching == 3 && at_height {
+            let rel = flange.inverse() * pallet;
+            let joint = FixedJointBuilder::new().local_frame1(to_pose(&rel)).local_frame2(Pose::IDENTITY).contacts_enabled(false);
+            let body = self.pallets[self.active as usize];
+            self.grip_joint = Some(self.world.impulse_joints.insert(self.palm, body, joint, true));
+            self.grip = GripState::Holding;
+            out.grip_engaged = true;
+            return;
+        }
+        let fully_closed = self.fingers.iter().all(|f| self.finger_stroke(f) >= g.stroke_m - 5e-4);
+        let timed_out = self.time_s - since_s >= g.close_timeout_s;
+        if fully_closed || timed_out || (touching == 3 && !at_height) {
+            self.grip = GripState::Failed;
+            out.grip_failed = true;
+        }
+    }
+
+    fn finger_stroke(&self, f: &Finger) -> f64 {
+        let palm = from_pose(self.world.bodies[self.palm].position());
+        let finger = from_pose(self.world.bodies[f.body].position());
+        let rel = palm.inverse() * finger;
+        let g = &self.cfg.gripper;
+        g.open_radius_m + g.pad_thickness_m / 2.0 - rel.translation.vector.xy().norm()
+    }
+
+    // ---- state for the task layer -------------------------------------------------------
+
+    pub fn grip_state(&self) -> GripState {
+        self.grip
+    }
+    pub fn active(&self) -> u32 {
+        self.active
+    }
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+    pub fn physics_steps(&self) -> u64 {
+        self.physics_steps
+    }
+    /// Actual flange pose (forward kinematics of the joint state).
+    pub fn flange_pose(&self) -> Isometry3<f64> {
+        self.drive.flange_pose()
+    }
+    /// The flange's phi (rotation about the vertical).
+    pub fn flange_phi(&self) -> f64 {
+        crate::robot::phi_of(&self.drive.flange_pose())
+    }
+    pub fn joint_positions(&self) -> [f64; 6] {
+        self.drive.q()
+    }
+    /// The controller's current target.
+    pub fn target(&self) -> (Vector3<f64>, f64) {
+        let c = self.drive.controller();
+        (c.target_position_m(), c.target_phi_rad())
+    }
+    /// Pose of pallet `i`'s underside centre.
+    pub fn pallet_pose(&self, i: u32) -> Isometry3<f64> {
+        from_pose(self.world.bodies[self.pallets[i as usize]].position())
+    }
+    pub fn pallet_start_pose(&self, i: u32) -> Isometry3<f64> {
+        self.start_poses[i as usize]
+    }
+    pub fn pallet_is_sleeping(&self, i: u32) -> bool {
+        self.world.bodies[self.pallets[i as usize]].is_sleeping()
+    }
+    /// Number of pallets whose bodies are awake (for the benchmark's breakdown).
+    pub fn awake_pallets(&self) -> usize {
+        self.pallets.iter().filter(|&&b| !self.world.bodies[b].is_sleeping()).count()
+    }
+    /// Applies an impulse to a pallet (physical sanity tests).
+    pub fn push_pallet(&mut self, i: u32, impulse: Vector3<f64>) {
+        let b = &mut self.world.bodies[self.pallets[i as usize]];
+        b.apply_impulse(v(impulse.x, impulse.y, impulse.z), true);
+    }
+}
+
+/// The grip offset expressed in the palm frame (xy only: the palm is tool-down).
+fn palm_frame_offset(flange: &Isometry3<f64>, world_offset: Vector3<f64>) -> Vector3<f64> {
+    let local = flange.inverse_transform_vector(&world_offset);
+    Vector3::new(local.x, local.y, 0.0)
+}

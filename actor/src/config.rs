@@ -1,0 +1,539 @@
+//! The workcell's configuration: every parameter a named field with the defaults of
+//! `WORKCELL.md`, and the scenario presets (`smooth`, `worn`, `harsh`) as data in `assets/`.
+//!
+//! A preset file holds only what differs from the defaults; unknown fields are refused with
+//! the path of the field in the message.
+
+use serde::{Deserialize, Serialize};
+
+/// Everything that defines one workcell and its task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorkcellConfig {
+    /// Preset name, recorded in every artifact.
+    pub scenario: String,
+    pub timing: TimingConfig,
+    pub layout: LayoutConfig,
+    pub pallet: PalletConfig,
+    pub gripper: GripperConfig,
+    pub motion: MotionConfig,
+    pub wear: WearConfig,
+    pub task: TaskConfig,
+    pub reward: RewardConfig,
+    pub solver: SolverConfig,
+}
+
+impl Default for WorkcellConfig {
+    fn default() -> Self {
+        Self {
+            scenario: "smooth".into(),
+            timing: TimingConfig::default(),
+            layout: LayoutConfig::default(),
+            pallet: PalletConfig::default(),
+            gripper: GripperConfig::default(),
+            motion: MotionConfig::default(),
+            wear: WearConfig::default(),
+            task: TaskConfig::default(),
+            reward: RewardConfig::default(),
+            solver: SolverConfig::default(),
+        }
+    }
+}
+
+/// Simulation and control rates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TimingConfig {
+    /// Physics rate. 240 Hz as in the original.
+    pub physics_hz: f64,
+    /// Physics steps per environment (control) step: 10 gives 24 Hz control.
+    pub physics_steps_per_env_step: u32,
+    /// Fixed horizon of an AIRL episode and the time limit of a stage 2 episode.
+    pub horizon_steps: u32,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self { physics_hz: 240.0, physics_steps_per_env_step: 10, horizon_steps: 600 }
+    }
+}
+
+impl TimingConfig {
+    pub fn physics_dt_s(&self) -> f64 {
+        1.0 / self.physics_hz
+    }
+    pub fn env_dt_s(&self) -> f64 {
+        self.physics_steps_per_env_step as f64 / self.physics_hz
+    }
+}
+
+/// Where the stacks are (WORKCELL.md "Cell layout", facts).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LayoutConfig {
+    pub pallet_count: u32,
+    /// Flange gripping target of pallet 0 on the pick stack (column 0, row 0, layer 0).
+    pub pick_origin_m: [f64; 3],
+    /// Flange target over the place slot of column 0, row 0, layer 0.
+    pub place_origin_m: [f64; 3],
+    /// Column pitch (x) and row pitch (y, signed: +y for pick, -y for place).
+    pub column_pitch_m: f64,
+    pub pick_row_pitch_m: f64,
+    pub place_row_pitch_m: f64,
+    /// Vertical distance between a pallet and the one nested on it (4.5 in).
+    pub nesting_pitch_m: f64,
+    /// Height of the stands' tray tops above the floor.
+    pub pick_stand_top_m: f64,
+    pub place_stand_top_m: f64,
+    /// Visiting order within a layer, as `i mod 4` (the original's 0, 2, 3, 1).
+    pub layer_order: [u32; 4],
+    /// The pass-through point between the stacks used by the expert.
+    pub pass_through_m: [f64; 3],
+    /// Height of the expert's approach over the place stack.
+    pub place_approach_z_m: f64,
+    /// Where the flange starts each episode (tool down).
+    pub home_m: [f64; 3],
+}
+
+impl Default for LayoutConfig {
+    fn default() -> Self {
+        Self {
+            pallet_count: 20,
+            pick_origin_m: [0.276225, 0.803275, 0.7343],
+            place_origin_m: [0.27623, -0.875, 0.7624],
+            column_pitch_m: 0.59055,
+            pick_row_pitch_m: 0.6223,
+            place_row_pitch_m: -0.6223,
+            nesting_pitch_m: 0.1143,
+            pick_stand_top_m: 0.53,
+            place_stand_top_m: 0.53,
+            layer_order: [0, 2, 3, 1],
+            pass_through_m: [1.0, 0.0, 2.03],
+            place_approach_z_m: 2.0,
+            home_m: [1.0, 0.0, 1.6],
+        }
+    }
+}
+
+/// Pallet geometry and material (WORKCELL.md "Pallets and wear").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PalletConfig {
+    /// Outer footprint x, y (22.25 x 23.75 in).
+    pub footprint_m: [f64; 2],
+    pub wall_thickness_m: f64,
+    pub base_plate_thickness_m: f64,
+    /// Height of the lower band that enters the nest of the pallet below.
+    pub band_height_m: f64,
+    pub band_thickness_m: f64,
+    /// Clearance per side between the band and the nest it enters.
+    pub band_clearance_m: f64,
+    /// Extra inset of the band's lower edge (a draft that guides the band into the nest).
+    pub band_taper_m: f64,
+    pub boss_diameter_m: f64,
+    pub boss_height_m: f64,
+    pub mass_kg: f64,
+    pub friction: f64,
+    /// Flange height above the pallet's underside when the pads are on the boss. Derived from the
+    /// layout facts: 0.7343 m grip target over a 0.53 m tray.
+    pub grip_height_above_bottom_m: f64,
+}
+
+impl Default for PalletConfig {
+    fn default() -> Self {
+        Self {
+            footprint_m: [0.56515, 0.60325],
+            wall_thickness_m: 0.017,
+            base_plate_thickness_m: 0.015,
+            band_height_m: 0.025,
+            band_thickness_m: 0.015,
+            band_clearance_m: 0.0015,
+            band_taper_m: 0.008,
+            boss_diameter_m: 0.050,
+            boss_height_m: 0.065,
+            mass_kg: 5.0,
+            friction: 0.5,
+            grip_height_above_bottom_m: 0.2043,
+        }
+    }
+}
+
+impl PalletConfig {
+    /// Height of the wall tops above the pallet's underside: the next pallet's base plate rests
+    /// on them, so it equals the nesting pitch plus the band height.
+    pub fn wall_top_m(&self, nesting_pitch_m: f64) -> f64 {
+        nesting_pitch_m + self.band_height_m
+    }
+}
+
+/// The three-finger centric gripper (WORKCELL.md "Gripper").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GripperConfig {
+    /// Radial distance of a pad's face from the axis when open: closes on cylinders of up to
+    /// 82 mm diameter.
+    pub open_radius_m: f64,
+    /// Stroke per finger (1 in).
+    pub stroke_m: f64,
+    pub grip_force_n: f64,
+    pub finger_speed_m_s: f64,
+    pub finger_mass_kg: f64,
+    /// Pads span this band below the flange.
+    pub pad_top_below_flange_m: f64,
+    pub pad_bottom_below_flange_m: f64,
+    pub pad_width_m: f64,
+    pub pad_thickness_m: f64,
+    /// The grip engages only with the flange this close to the grip height.
+    pub grip_height_tolerance_m: f64,
+    /// A closing that has not engaged after this long has failed.
+    pub close_timeout_s: f64,
+    pub friction: f64,
+}
+
+impl Default for GripperConfig {
+    fn default() -> Self {
+        Self {
+            open_radius_m: 0.041,
+            stroke_m: 0.0254,
+            grip_force_n: 500.0,
+            finger_speed_m_s: 0.1,
+            finger_mass_kg: 0.2,
+            pad_top_below_flange_m: 0.11,
+            pad_bottom_below_flange_m: 0.15,
+            pad_width_m: 0.024,
+            pad_thickness_m: 0.012,
+            grip_height_tolerance_m: 0.006,
+            close_timeout_s: 0.6,
+            friction: 0.8,
+        }
+    }
+}
+
+/// The Cartesian controller and the action's workspace (WORKCELL.md "Robot", "Observation and
+/// action").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MotionConfig {
+    pub max_speed_m_s: f64,
+    pub max_accel_m_s2: f64,
+    pub max_phi_rate_rad_s: f64,
+    /// Action normalisation bounds (eq. 3.5): x, y, z, phi.
+    pub workspace_min: [f64; 4],
+    pub workspace_max: [f64; 4],
+    /// `absolute` (eq. 3.4) or `delta` (bounded increments of the current target).
+    pub action_mode: ActionMode,
+    /// Largest increment per step in delta mode, per axis (m, m, m, rad).
+    pub delta_max: [f64; 4],
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        Self {
+            max_speed_m_s: 1.0,
+            max_accel_m_s2: 4.0,
+            max_phi_rate_rad_s: 2.0,
+            workspace_min: [0.0, -1.7, 0.6, -std::f64::consts::PI],
+            workspace_max: [1.2, 1.7, 2.1, std::f64::consts::PI],
+            action_mode: ActionMode::Absolute,
+            delta_max: [0.05, 0.05, 0.05, 0.1],
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMode {
+    Absolute,
+    Delta,
+}
+
+/// Wear and randomisation (stage 2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WearConfig {
+    /// Nesting-noise spheres on the active pallet's band (0 disables).
+    pub sphere_count: u32,
+    pub sphere_radius_m: [f64; 2],
+    pub sphere_protrusion_m: [f64; 2],
+    pub sphere_edge_margin_m: f64,
+    /// Pose noise of the pick columns, never shown to the agent: x, y uniform in +-this.
+    pub pose_noise_xy_m: f64,
+    pub pose_noise_yaw_rad: f64,
+    /// Per-pallet friction, uniform in this range (equal bounds: no randomisation).
+    pub friction_range: [f64; 2],
+}
+
+impl Default for WearConfig {
+    fn default() -> Self {
+        Self {
+            sphere_count: 0,
+            sphere_radius_m: [0.002, 0.006],
+            sphere_protrusion_m: [0.0, 0.001],
+            sphere_edge_margin_m: 0.010,
+            pose_noise_xy_m: 0.0,
+            pose_noise_yaw_rad: 0.0,
+            friction_range: [0.5, 0.5],
+        }
+    }
+}
+
+/// The task layer: observation, episode mode and success tolerances.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TaskConfig {
+    /// `thesis`, `thesis+target` or `contact`.
+    pub obs_layout: String,
+    /// `fixed_horizon` (AIRL: always the full horizon) or `terminate_on_success` (stage 2).
+    pub episode_mode: EpisodeMode,
+    /// Pallet centre within this of its place target at release (xy).
+    pub place_tolerance_m: f64,
+    /// Seated check, this long after release.
+    pub seat_delay_s: f64,
+    pub seat_tilt_tolerance_rad: f64,
+    pub seat_yaw_tolerance_rad: f64,
+    pub seat_height_tolerance_m: f64,
+    /// Lifted clear: the active pallet's underside this far above its pick pose.
+    pub lift_clear_m: f64,
+    /// Another pallet moved more than this: a safety violation.
+    pub displaced_tolerance_m: f64,
+    /// The `contact` layout reports the active pallet's displacement over this many steps.
+    pub displacement_window_steps: u32,
+    /// Which pallet is active: `random` per episode, or a fixed index.
+    pub active_pallet: ActivePallet,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        Self {
+            obs_layout: "thesis+target".into(),
+            episode_mode: EpisodeMode::TerminateOnSuccess,
+            place_tolerance_m: 0.005,
+            seat_delay_s: 0.5,
+            seat_tilt_tolerance_rad: 1.0_f64.to_radians(),
+            seat_yaw_tolerance_rad: 1.0_f64.to_radians(),
+            seat_height_tolerance_m: 0.002,
+            lift_clear_m: 0.03,
+            displaced_tolerance_m: 0.005,
+            displacement_window_steps: 5,
+            active_pallet: ActivePallet::Random,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeMode {
+    FixedHorizon,
+    TerminateOnSuccess,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActivePallet {
+    Random,
+    Fixed(u32),
+}
+
+/// The stage 2 environment reward (thesis eqs. 3.7-3.9), weights indexed by the stage flag k.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// w_xy(k), per metre of planar progress.
+    pub w_xy: [f64; 3],
+    /// w_z(k) while far from the setpoint in xy, and once within `xy_near_m` (the curriculum on
+    /// w_z: low until the xy is reached, then raised; flipped when leaving the pick).
+    pub w_z_far: [f64; 3],
+    pub w_z_near: [f64; 3],
+    pub xy_near_m: f64,
+    /// b(k): per-step bonus (after the pick, so that avoiding the pick area does not pay).
+    pub bonus: [f64; 3],
+    /// w_c, per newton of forbidden contact force (eq. 3.9).
+    pub w_contact_per_n: f64,
+    /// Paid once when the pallet is seated (ends a stage 2 episode); offsets the per-step bonus
+    /// that would otherwise make finishing early a loss.
+    pub seated_bonus: f64,
+    pub placed_bonus: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            w_xy: [10.0, 10.0, 0.0],
+            w_z_far: [2.0, 10.0, 0.0],
+            w_z_near: [10.0, 2.0, 0.0],
+            xy_near_m: 0.02,
+            bonus: [0.0, 0.01, 0.0],
+            w_contact_per_n: 0.002,
+            seated_bonus: 10.0,
+            placed_bonus: 5.0,
+        }
+    }
+}
+
+/// Rapier solver settings that matter for millimetre seating (STACK.md: the default contact
+/// softness lets a stack of 5 settle ~9 mm low).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolverConfig {
+    pub num_solver_iterations: u32,
+    pub allowed_linear_error_m: f64,
+    pub prediction_distance_m: f64,
+    pub contact_natural_frequency_hz: f64,
+    pub contact_damping_ratio: f64,
+    /// Let bodies at rest sleep (large speed-up; off only for debugging).
+    pub allow_sleep: bool,
+    /// How long a pallet must be at rest before it sleeps (rapier's default is 2 s; the stacks
+    /// start at rest, so a short spell lets them sleep almost at once).
+    pub time_until_sleep_s: f64,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        Self {
+            num_solver_iterations: 4,
+            allowed_linear_error_m: 0.0002,
+            prediction_distance_m: 0.004,
+            contact_natural_frequency_hz: 60.0,
+            contact_damping_ratio: 5.0,
+            allow_sleep: true,
+            time_until_sleep_s: 0.1,
+        }
+    }
+}
+
+/// A configuration error, naming the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown scenario `{0}` (known: smooth, worn, harsh, or a path to a .toml preset)")]
+    UnknownScenario(String),
+    #[error("reading scenario file {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("scenario `{name}`: {source}")]
+    Parse { name: String, source: toml::de::Error },
+    #[error("`{field}` {problem}")]
+    Invalid { field: &'static str, problem: String },
+}
+
+const PRESETS: [(&str, &str); 3] = [
+    ("smooth", include_str!("../../assets/scenarios/smooth.toml")),
+    ("worn", include_str!("../../assets/scenarios/worn.toml")),
+    ("harsh", include_str!("../../assets/scenarios/harsh.toml")),
+];
+
+impl WorkcellConfig {
+    /// A preset by name (`smooth`, `worn`, `harsh`) or a path to a preset file.
+    pub fn scenario(name: &str) -> Result<Self, ConfigError> {
+        let (label, text) = match PRESETS.iter().find(|(n, _)| *n == name) {
+            Some((n, t)) => (n.to_string(), t.to_string()),
+            None if name.ends_with(".toml") => {
+                let t = std::fs::read_to_string(name)
+                    .map_err(|source| ConfigError::Io { path: name.into(), source })?;
+                (name.to_string(), t)
+            }
+            None => return Err(ConfigError::UnknownScenario(name.into())),
+        };
+        Self::from_toml(&label, &text)
+    }
+
+    pub fn from_toml(name: &str, text: &str) -> Result<Self, ConfigError> {
+        let cfg: WorkcellConfig =
+            toml::from_str(text).map_err(|source| ConfigError::Parse { name: name.into(), source })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        fn bad(field: &'static str, problem: String) -> Result<(), ConfigError> {
+            Err(ConfigError::Invalid { field, problem })
+        }
+        if !(self.timing.physics_hz > 0.0) {
+            return bad("timing.physics_hz", format!("must be positive, got {}", self.timing.physics_hz));
+        }
+        if self.timing.physics_steps_per_env_step == 0 {
+            return bad("timing.physics_steps_per_env_step", "must be at least 1".into());
+        }
+        if self.timing.horizon_steps == 0 {
+            return bad("timing.horizon_steps", "must be at least 1".into());
+        }
+        if self.layout.pallet_count == 0 || self.layout.pallet_count > 20 || self.layout.pallet_count % 4 != 0 {
+            return bad("layout.pallet_count", format!("must be 4, 8, .., 20, got {}", self.layout.pallet_count));
+        }
+        let mut order = self.layout.layer_order;
+        order.sort();
+        if order != [0, 1, 2, 3] {
+            return bad("layout.layer_order", format!("must be a permutation of 0..4, got {:?}", self.layout.layer_order));
+        }
+        for i in 0..4 {
+            if !(self.motion.workspace_min[i] < self.motion.workspace_max[i]) {
+                return bad("motion.workspace_min", format!("axis {i}: min {} must be below max {}", self.motion.workspace_min[i], self.motion.workspace_max[i]));
+            }
+        }
+        if !(self.motion.max_speed_m_s > 0.0) || !(self.motion.max_accel_m_s2 > 0.0) {
+            return bad("motion.max_speed_m_s", "speed and acceleration limits must be positive".into());
+        }
+        let g = &self.gripper;
+        if g.open_radius_m - g.stroke_m <= 0.0 {
+            return bad("gripper.stroke_m", format!("stroke {} closes past the axis (open radius {})", g.stroke_m, g.open_radius_m));
+        }
+        let boss_r = self.pallet.boss_diameter_m / 2.0;
+        if boss_r >= g.open_radius_m || boss_r <= g.open_radius_m - g.stroke_m {
+            return bad("pallet.boss_diameter_m", format!("{} m is outside the pads' range {:.4}-{:.4} m", self.pallet.boss_diameter_m, 2.0 * (g.open_radius_m - g.stroke_m), 2.0 * g.open_radius_m));
+        }
+        let w = &self.wear;
+        if w.sphere_radius_m[0] > w.sphere_radius_m[1] || w.sphere_radius_m[0] <= 0.0 {
+            return bad("wear.sphere_radius_m", format!("must be 0 < lo <= hi, got {:?}", w.sphere_radius_m));
+        }
+        if w.sphere_protrusion_m[0] > w.sphere_protrusion_m[1] || w.sphere_protrusion_m[1] > w.sphere_radius_m[0] {
+            return bad("wear.sphere_protrusion_m", format!("must be lo <= hi <= the smallest radius, got {:?}", w.sphere_protrusion_m));
+        }
+        if w.pose_noise_xy_m < 0.0 || w.pose_noise_yaw_rad < 0.0 {
+            return bad("wear.pose_noise_xy_m", "noise amplitudes must not be negative".into());
+        }
+        if w.friction_range[0] > w.friction_range[1] || w.friction_range[0] < 0.0 {
+            return bad("wear.friction_range", format!("must be 0 <= lo <= hi, got {:?}", w.friction_range));
+        }
+        if !crate::task::obs::LAYOUT_NAMES.contains(&self.task.obs_layout.as_str()) {
+            return bad("task.obs_layout", format!("unknown layout `{}` (known: {:?})", self.task.obs_layout, crate::task::obs::LAYOUT_NAMES));
+        }
+        if let ActivePallet::Fixed(i) = self.task.active_pallet {
+            if i >= self.layout.pallet_count {
+                return bad("task.active_pallet", format!("pallet {i} does not exist (count {})", self.layout.pallet_count));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_parse_and_differ() {
+        let s = WorkcellConfig::scenario("smooth").unwrap();
+        let w = WorkcellConfig::scenario("worn").unwrap();
+        let h = WorkcellConfig::scenario("harsh").unwrap();
+        assert_eq!(s.wear.sphere_count, 0);
+        assert!(w.wear.sphere_count > 0 && w.wear.pose_noise_xy_m > 0.0);
+        assert!(h.wear.pose_noise_xy_m > w.wear.pose_noise_xy_m);
+        assert_eq!(w.scenario, "worn");
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let err = WorkcellConfig::from_toml("t", "[wear]\nsphere_cnt = 3\n").unwrap_err().to_string();
+        assert!(err.contains("sphere_cnt"), "{err}");
+    }
+
+    #[test]
+    fn unknown_scenario_is_refused() {
+        let err = WorkcellConfig::scenario("muddy").unwrap_err().to_string();
+        assert!(err.contains("muddy"), "{err}");
+    }
+
+    #[test]
+    fn invalid_value_names_field() {
+        let err = WorkcellConfig::from_toml("t", "[motion]\nworkspace_min = [2.0, -1.7, 0.6, -3.0]\n").unwrap_err().to_string();
+        assert!(err.contains("motion.workspace_min"), "{err}");
+    }
+}

@@ -1,0 +1,180 @@
+//! The rule-based expert: the production cell's state machine over Cartesian waypoints, tool down
+//! (WORKCELL.md "The expert"). It is blind like the real one: it goes to the nominal pick and
+//! place targets, so pose noise shows up as grip misalignment. It drives the same normalised
+//! action interface as the policy, and its dwells are in simulated time.
+
+use crate::task::env::{ACT_DIM, PnpEnv};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Flange height of the "above the pick" waypoint (clears the full pick stack with a pallet
+    /// hanging under the gripper).
+    pub above_pick_z_m: f64,
+    /// Approach offsets above the grip and the place points.
+    pub pick_approach_m: f64,
+    pub place_approach_m: f64,
+    /// Position tolerances: tight at grip and place, loose at pass-through points.
+    pub grip_tolerance_m: f64,
+    pub approach_tolerance_m: f64,
+    pub via_tolerance_m: f64,
+    pub pass_through_tolerance_m: f64,
+    /// Dwells in simulated seconds (the original's 1.2 s after closing, 1.5 s after release).
+    pub close_dwell_s: f64,
+    pub release_dwell_s: f64,
+    /// Tries at the grip before giving up.
+    pub grip_attempts: u32,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        Self {
+            above_pick_z_m: 1.75,
+            pick_approach_m: 0.112,
+            place_approach_m: 0.11,
+            grip_tolerance_m: 0.002,
+            approach_tolerance_m: 0.005,
+            via_tolerance_m: 0.05,
+            pass_through_tolerance_m: 0.1,
+            close_dwell_s: 1.2,
+            release_dwell_s: 1.5,
+            grip_attempts: 2,
+        }
+    }
+}
+
+/// The state machine's states, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Waypoint {
+    AbovePick,
+    ApproachPick,
+    GripHeight,
+    Close,
+    LiftToApproach,
+    LiftAbovePick,
+    PassThrough,
+    ApproachPlace,
+    AbovePlace,
+    Place,
+    Release,
+    Retreat,
+    Done,
+}
+
+impl Waypoint {
+    /// The pick phase ends once the pallet is lifted above the pick.
+    pub fn in_pick_phase(self) -> bool {
+        (self as u8) <= Waypoint::LiftAbovePick as u8
+    }
+}
+
+pub struct Expert {
+    pub cfg: ExpertConfig,
+    state: Waypoint,
+    entered_s: f64,
+    attempts: u32,
+    /// Extra dwell added at the pick-to-place transition (demonstration noise, thesis 4.1.1).
+    pub extra_close_dwell_s: f64,
+}
+
+impl Expert {
+    pub fn new(cfg: ExpertConfig) -> Self {
+        Self { cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0 }
+    }
+
+    /// Starts an episode: from home, or (holding) from above the pick.
+    pub fn reset(&mut self, env: &PnpEnv) {
+        self.state = if env.info().stage >= 1 { Waypoint::PassThrough } else { Waypoint::AbovePick };
+        self.entered_s = env.cell().time_s();
+        self.attempts = 0;
+    }
+
+    pub fn state(&self) -> Waypoint {
+        self.state
+    }
+
+    fn enter(&mut self, s: Waypoint, now: f64) {
+        self.state = s;
+        self.entered_s = now;
+    }
+
+    /// The waypoint's flange target and the grip command.
+    pub fn waypoint(&self, env: &PnpEnv, w: Waypoint) -> (Vector3<f64>, bool) {
+        let (pick, place) = env.targets();
+        let c = &self.cfg;
+        let up = |p: Vector3<f64>, dz: f64| Vector3::new(p.x, p.y, p.z + dz);
+        let at_z = |p: Vector3<f64>, z: f64| Vector3::new(p.x, p.y, z);
+        match w {
+            Waypoint::AbovePick => (at_z(pick, c.above_pick_z_m), false),
+            Waypoint::ApproachPick => (up(pick, c.pick_approach_m), false),
+            Waypoint::GripHeight => (pick, false),
+            Waypoint::Close => (pick, true),
+            Waypoint::LiftToApproach => (up(pick, c.pick_approach_m), true),
+            Waypoint::LiftAbovePick => (at_z(pick, c.above_pick_z_m), true),
+            Waypoint::PassThrough => (Vector3::from(env.config().layout.pass_through_m), true),
+            Waypoint::ApproachPlace => (at_z(place, env.config().layout.place_approach_z_m), true),
+            Waypoint::AbovePlace => (up(place, c.place_approach_m), true),
+            Waypoint::Place => (place, true),
+            Waypoint::Release => (place, false),
+            Waypoint::Retreat | Waypoint::Done => (up(place, c.place_approach_m), false),
+        }
+    }
+
+    fn tolerance(&self, w: Waypoint) -> f64 {
+        let c = &self.cfg;
+        match w {
+            Waypoint::GripHeight | Waypoint::Place => c.grip_tolerance_m,
+            Waypoint::ApproachPick | Waypoint::AbovePlace | Waypoint::LiftToApproach => c.approach_tolerance_m,
+            Waypoint::PassThrough => c.pass_through_tolerance_m,
+            _ => c.via_tolerance_m,
+        }
+    }
+
+    /// Advances the state machine on the current state of `env` and returns the action for the
+    /// next step, normalised like the policy's.
+    pub fn act(&mut self, env: &PnpEnv) -> [f32; ACT_DIM] {
+        let now = env.cell().time_s();
+        let ee = env.cell().flange_pose().translation.vector;
+        let stage = env.info().stage;
+        loop {
+            let (target, _) = self.waypoint(env, self.state);
+            let reached = (ee - target).norm() <= self.tolerance(self.state);
+            let dwelt = now - self.entered_s;
+            let next = match self.state {
+                Waypoint::Close if dwelt >= self.cfg.close_dwell_s + self.extra_close_dwell_s => {
+                    if stage >= 1 {
+                        Some(Waypoint::LiftToApproach)
+                    } else {
+                        self.attempts += 1;
+                        // A failed grip: open, back off, and try again (or give up).
+                        Some(if self.attempts < self.cfg.grip_attempts { Waypoint::ApproachPick } else { Waypoint::Done })
+                    }
+                }
+                Waypoint::Release if dwelt >= self.cfg.release_dwell_s => Some(Waypoint::Retreat),
+                Waypoint::Close | Waypoint::Release | Waypoint::Done => None,
+                Waypoint::Retreat if reached => Some(Waypoint::Done),
+                s if reached => Some(match s {
+                    Waypoint::AbovePick => Waypoint::ApproachPick,
+                    Waypoint::ApproachPick => Waypoint::GripHeight,
+                    Waypoint::GripHeight => Waypoint::Close,
+                    Waypoint::LiftToApproach => Waypoint::LiftAbovePick,
+                    Waypoint::LiftAbovePick => Waypoint::PassThrough,
+                    Waypoint::PassThrough => Waypoint::ApproachPlace,
+                    Waypoint::ApproachPlace => Waypoint::AbovePlace,
+                    Waypoint::AbovePlace => Waypoint::Place,
+                    Waypoint::Place => Waypoint::Release,
+                    other => other,
+                }),
+                _ => None,
+            };
+            match next {
+                Some(n) if n != self.state => self.enter(n, now),
+                _ => break,
+            }
+        }
+        let (target, close) = self.waypoint(env, self.state);
+        env.normalize(&target, 0.0, close)
+    }
+}

@@ -1,0 +1,386 @@
+//! The gymnasium-style environment: `reset(seed)` and `step(action)` returning the observation,
+//! the reward, `terminated`, `truncated` and an info struct, on top of one [`Workcell`].
+//!
+//! The action is [x, y, z, phi, g] in [-1, 1] (eq. 3.4, normalised with eq. 3.5): an absolute
+//! flange target (or, in delta mode, a bounded increment of the current target) and a grip
+//! command, g > 0 closes. The stage flag k is 0 while approaching the pick, 1 once the grip has
+//! engaged, 2 once the pallet is released within tolerance of its place target.
+
+use super::obs::{self, Feature, Signals};
+use super::reward::{self, RewardTerms};
+use crate::CellError;
+use crate::cell::{GripState, ResetSpec, StartState, Workcell, layout, pallet};
+use crate::config::{ActionMode, ActivePallet, EpisodeMode, WorkcellConfig};
+use nalgebra::{Isometry3, Vector3};
+use pnp_common::ObsLayout;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+pub const ACT_DIM: usize = 5;
+
+/// How an episode starts.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum EpisodeStart {
+    /// At home with the gripper open: the whole task (and pick-phase demonstrations).
+    #[default]
+    Home,
+    /// The active pallet already held above the pick: place-phase episodes.
+    Holding,
+}
+
+/// Options of one reset.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ResetOptions {
+    pub start: EpisodeStart,
+    /// Overrides the active pallet of the config.
+    pub active: Option<u32>,
+    /// Offset of the start flange position (perturbed initial conditions, thesis 4.1.1).
+    pub start_offset_m: [f64; 3],
+}
+
+/// What an episode has achieved so far, and what happened on this step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepInfo {
+    pub stage: u8,
+    pub picked: bool,
+    pub placed: bool,
+    /// Known once the seat has been checked after the release.
+    pub seated: Option<bool>,
+    pub grip_failures: u32,
+    pub safety_violations: u32,
+    /// N_t of eq. 3.9 on this step.
+    pub contact_force_n: f64,
+    pub gripper_force_n: f64,
+    pub reward: RewardTerms,
+    pub episode_steps: u32,
+    pub active: u32,
+}
+
+/// One step's outcome (the observation is written into the caller's buffer).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome {
+    pub reward: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub info: StepInfo,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Episode {
+    info: StepInfo,
+    pick_target: Vector3<f64>,
+    place_target: Vector3<f64>,
+    /// Inactive errors are held at these values (eq. 3.1 and 3.2-3.3).
+    held_e_pick: f64,
+    held_e_place: f64,
+    prev_ee: Vector3<f64>,
+    target: Vector3<f64>,
+    target_phi: f64,
+    release_time_s: Option<f64>,
+    robot_in_contact: bool,
+    displaced: Vec<bool>,
+    /// Ring of recent active-pallet positions for the `contact` layout.
+    recent_pallet: Vec<Vector3<f64>>,
+    gripper_force_n: f64,
+    done: bool,
+}
+
+pub struct PnpEnv {
+    /// A copy of the cell's config, so it can be read while the cell is stepped.
+    cfg: WorkcellConfig,
+    cell: Workcell,
+    layout: ObsLayout,
+    features: Vec<Feature>,
+    ep: Episode,
+    seed: u64,
+}
+
+impl PnpEnv {
+    pub fn new(cfg: WorkcellConfig) -> Result<Self, CellError> {
+        let features = obs::features(&cfg.task.obs_layout).expect("validated layout");
+        let layout = obs::layout(&cfg.task.obs_layout).expect("validated layout");
+        let cell = Workcell::new(cfg.clone())?;
+        let mut env = Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0 };
+        env.reset(0, ResetOptions::default())?;
+        Ok(env)
+    }
+
+    pub fn config(&self) -> &WorkcellConfig {
+        &self.cfg
+    }
+    pub fn obs_layout(&self) -> &ObsLayout {
+        &self.layout
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.features.len()
+    }
+    pub fn cell(&self) -> &Workcell {
+        &self.cell
+    }
+    pub fn cell_mut(&mut self) -> &mut Workcell {
+        &mut self.cell
+    }
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    pub fn info(&self) -> &StepInfo {
+        &self.ep.info
+    }
+    /// Nominal pick and place targets of the flange this episode (what the agent is told).
+    pub fn targets(&self) -> (Vector3<f64>, Vector3<f64>) {
+        (self.ep.pick_target, self.ep.place_target)
+    }
+
+    /// Draws the episode's randomisation from `seed` and rebuilds the cell. Writes nothing;
+    /// call [`PnpEnv::observe`] for the first observation.
+    pub fn reset(&mut self, seed: u64, opts: ResetOptions) -> Result<(), CellError> {
+        let cfg = &self.cfg;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = cfg.layout.pallet_count;
+        let active = match (opts.active, cfg.task.active_pallet) {
+            (Some(a), _) => a,
+            (None, ActivePallet::Fixed(a)) => a,
+            (None, ActivePallet::Random) => rng.random_range(0..n),
+        };
+        if active >= n {
+            return Err(CellError::BadReset(format!("active pallet {active} does not exist (count {n})")));
+        }
+        let w = &cfg.wear;
+        let mut sym = |a: f64| if a > 0.0 { rng.random_range(-a..=a) } else { 0.0 };
+        let mut column_offsets = [[0.0; 3]; 4];
+        for c in &mut column_offsets {
+            *c = [sym(w.pose_noise_xy_m), sym(w.pose_noise_xy_m), sym(w.pose_noise_yaw_rad)];
+        }
+        let frictions = (0..n)
+            .map(|_| {
+                let [lo, hi] = w.friction_range;
+                if hi > lo { rng.random_range(lo..hi) } else { lo }
+            })
+            .collect();
+        let spheres = pallet::sample_nest_spheres(&cfg.pallet, w, &mut rng);
+        let pick_target = layout::pick_target(&cfg.layout, active);
+        let place_target = layout::place_target(&cfg.layout, active);
+        let o = Vector3::from(opts.start_offset_m);
+        let start = match opts.start {
+            EpisodeStart::Home => {
+                let h = Vector3::from(cfg.layout.home_m) + o;
+                StartState::Free { flange: h.into(), phi: 0.0 }
+            }
+            EpisodeStart::Holding => {
+                let f = Vector3::new(pick_target.x, pick_target.y, crate::expert::ExpertConfig::default().above_pick_z_m) + o;
+                StartState::Holding { flange: f.into(), phi: 0.0 }
+            }
+        };
+        self.cell.reset(&ResetSpec { active, column_offsets, frictions, spheres, start })?;
+        let ee = self.cell.flange_pose().translation.vector;
+        let holding = opts.start == EpisodeStart::Holding;
+        let stage = if holding { 1 } else { 0 };
+        self.ep = Episode {
+            info: StepInfo { stage, picked: holding, active, ..Default::default() },
+            pick_target,
+            place_target,
+            held_e_pick: if holding { 0.0 } else { (ee - pick_target).norm() },
+            held_e_place: (pick_target - place_target).norm(),
+            prev_ee: ee,
+            target: ee,
+            target_phi: 0.0,
+            displaced: vec![false; n as usize],
+            recent_pallet: vec![self.cell.pallet_pose(active).translation.vector; cfg.task.displacement_window_steps.max(1) as usize],
+            ..Default::default()
+        };
+        self.seed = seed;
+        Ok(())
+    }
+
+    /// The current observation.
+    pub fn observe(&self, out: &mut [f32]) {
+        obs::write(&self.features, &self.signals(), out);
+    }
+
+    fn signals(&self) -> Signals {
+        let ee = self.cell.flange_pose().translation.vector;
+        let k = self.ep.info.stage;
+        let e_pick = if k == 0 { (ee - self.ep.pick_target).norm() } else { self.ep.held_e_pick };
+        let e_place = if k >= 1 { (ee - self.ep.place_target).norm() } else { self.ep.held_e_place };
+        let setpoint = if k == 0 { self.ep.pick_target } else { self.ep.place_target };
+        let now = self.cell.pallet_pose(self.ep.info.active).translation.vector;
+        let oldest = self.ep.recent_pallet[0];
+        Signals {
+            ee: ee.into(),
+            phi: self.cell.flange_phi(),
+            stage: k,
+            e_pick,
+            e_place,
+            active: self.ep.info.active,
+            setpoint: setpoint.into(),
+            pallet_displacement: (now - oldest).into(),
+            gripper_force_n: self.ep.gripper_force_n,
+        }
+    }
+
+    /// Maps a normalised action to a flange target, phi and grip command (inverse of eq. 3.5,
+    /// saturated to the workspace).
+    pub fn denormalize(&self, action: &[f32]) -> Result<(Vector3<f64>, f64, bool), CellError> {
+        if action.len() != ACT_DIM {
+            return Err(CellError::BadAction(format!("expected {ACT_DIM} values, got {}", action.len())));
+        }
+        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+            return Err(CellError::BadAction(format!("value {i} is not finite ({})", action[i])));
+        }
+        let m = &self.cfg.motion;
+        let mut out = [0.0; 4];
+        for i in 0..4 {
+            let a = (action[i] as f64).clamp(-1.0, 1.0);
+            out[i] = match m.action_mode {
+                ActionMode::Absolute => m.workspace_min[i] + (a + 1.0) / 2.0 * (m.workspace_max[i] - m.workspace_min[i]),
+                ActionMode::Delta => {
+                    let cur = if i < 3 { self.ep.target[i] } else { self.ep.target_phi };
+                    cur + a * m.delta_max[i]
+                }
+            }
+            .clamp(m.workspace_min[i], m.workspace_max[i]);
+        }
+        Ok((Vector3::new(out[0], out[1], out[2]), out[3], action[4] > 0.0))
+    }
+
+    /// The normalised action that commands `target`, `phi` and the grip (eq. 3.5), for the
+    /// expert, which plans in metres.
+    pub fn normalize(&self, target: &Vector3<f64>, phi: f64, close: bool) -> [f32; ACT_DIM] {
+        let m = &self.cfg.motion;
+        let mut a = [0.0f32; ACT_DIM];
+        let vals = [target.x, target.y, target.z, phi];
+        for i in 0..4 {
+            let x = match m.action_mode {
+                ActionMode::Absolute => vals[i],
+                ActionMode::Delta => {
+                    let cur = if i < 3 { self.ep.target[i] } else { self.ep.target_phi };
+                    let d = (vals[i] - cur) / m.delta_max[i];
+                    a[i] = d.clamp(-1.0, 1.0) as f32;
+                    continue;
+                }
+            };
+            a[i] = (2.0 * (x - m.workspace_min[i]) / (m.workspace_max[i] - m.workspace_min[i]) - 1.0).clamp(-1.0, 1.0) as f32;
+        }
+        a[4] = if close { 1.0 } else { -1.0 };
+        a
+    }
+
+    /// Applies `action` for one control step and writes the next observation into `obs_out`.
+    pub fn step(&mut self, action: &[f32], obs_out: &mut [f32]) -> Result<StepOutcome, CellError> {
+        let (target, phi, close) = self.denormalize(action)?;
+        let cfg = &self.cfg;
+        let (n_phys, horizon) = (cfg.timing.physics_steps_per_env_step, cfg.timing.horizon_steps);
+        let (task, reward_cfg) = (&cfg.task, &cfg.reward);
+        let mode = cfg.task.episode_mode;
+        self.ep.target = target;
+        self.ep.target_phi = phi;
+        // After the episode has been decided (fixed-horizon mode), the robot still moves but the
+        // outcome no longer changes.
+        self.cell.command(target, phi, close);
+        let contacts = self.cell.step(n_phys);
+        let active = self.ep.info.active;
+        let stage_before = self.ep.info.stage;
+        let info = &mut self.ep.info;
+        info.episode_steps += 1;
+        info.contact_force_n = contacts.forbidden_force_n;
+        info.gripper_force_n = contacts.gripper_force_n;
+        self.ep.gripper_force_n = contacts.gripper_force_n;
+
+        // Stage transitions and outcomes.
+        let pallet_pose = self.cell.pallet_pose(active);
+        let pallet_now = pallet_pose.translation.vector;
+        let ee = self.cell.flange_pose().translation.vector;
+        if contacts.grip_engaged && info.stage == 0 {
+            info.stage = 1;
+            self.ep.held_e_pick = (ee - self.ep.pick_target).norm();
+        }
+        if contacts.grip_failed {
+            info.grip_failures += 1;
+        }
+        let start = self.cell.pallet_start_pose(active).translation.vector;
+        if info.stage == 1 && !info.picked && self.cell.grip_state() == GripState::Holding && pallet_now.z > start.z + task.lift_clear_m {
+            info.picked = true;
+        }
+        let mut placed_now = false;
+        if contacts.released && self.ep.release_time_s.is_none() && info.stage == 1 {
+            self.ep.release_time_s = Some(self.cell.time_s());
+            let seat = layout::place_seat(&cfg.layout, active);
+            if (pallet_now.xy() - seat.xy()).norm() <= task.place_tolerance_m && info.picked {
+                info.stage = 2;
+                info.placed = true;
+                placed_now = true;
+            }
+        }
+        let mut seated_now = false;
+        if let (Some(t), None) = (self.ep.release_time_s, info.seated) {
+            if self.cell.time_s() - t >= task.seat_delay_s - 1e-9 {
+                let seat = layout::place_seat(&cfg.layout, active);
+                let ok = info.placed && is_seated(&pallet_pose, &seat, task);
+                info.seated = Some(ok);
+                seated_now = ok;
+            }
+        }
+
+        // Safety: robot contacts with anything but the active pallet (counted once per
+        // contact episode), and other pallets displaced.
+        if contacts.robot_collision && !self.ep.robot_in_contact {
+            info.safety_violations += 1;
+        }
+        self.ep.robot_in_contact = contacts.robot_collision;
+        for i in 0..self.ep.displaced.len() as u32 {
+            if i == active || self.ep.displaced[i as usize] || self.cell.pallet_is_sleeping(i) {
+                continue;
+            }
+            let moved = (self.cell.pallet_pose(i).translation.vector - self.cell.pallet_start_pose(i).translation.vector).norm();
+            if moved > task.displaced_tolerance_m {
+                self.ep.displaced[i as usize] = true;
+                info.safety_violations += 1;
+            }
+        }
+
+        // Reward (eqs. 3.7-3.9) against the setpoint of the stage the step ends in.
+        let setpoint = self.reward_setpoint(stage_before.max(self.ep.info.stage), &ee);
+        let r = reward::env_reward(reward_cfg, self.ep.info.stage, &self.ep.prev_ee, &ee, &setpoint, contacts.forbidden_force_n, placed_now, seated_now);
+        self.ep.info.reward = r;
+        self.ep.prev_ee = ee;
+        self.ep.recent_pallet.rotate_left(1);
+        *self.ep.recent_pallet.last_mut().expect("window of at least one") = pallet_now;
+
+        let decided = self.ep.info.seated.is_some();
+        let terminated = mode == EpisodeMode::TerminateOnSuccess && decided;
+        let truncated = !terminated && self.ep.info.episode_steps >= horizon;
+        self.ep.done = terminated || truncated;
+        self.observe(obs_out);
+        Ok(StepOutcome { reward: r.total, terminated, truncated, info: self.ep.info })
+    }
+
+    /// The setpoint the progress reward measures against: the pick target while approaching;
+    /// when carrying, the carry height over the place until the xy is reached, then the place.
+    fn reward_setpoint(&self, stage: u8, ee: &Vector3<f64>) -> Vector3<f64> {
+        if stage == 0 {
+            return self.ep.pick_target;
+        }
+        let p = self.ep.place_target;
+        let near = (ee.xy() - p.xy()).norm() <= self.cfg.reward.xy_near_m;
+        if stage == 1 && !near { Vector3::new(p.x, p.y, self.cfg.layout.place_approach_z_m) } else { p }
+    }
+
+    /// True once the episode has terminated or been truncated.
+    pub fn done(&self) -> bool {
+        self.ep.done
+    }
+}
+
+/// Seated: square (tilt and yaw within tolerance) and nested at the nominal height.
+pub fn is_seated(pose: &Isometry3<f64>, seat: &Vector3<f64>, task: &crate::config::TaskConfig) -> bool {
+    let up = pose.rotation * Vector3::z();
+    let tilt = up.z.clamp(-1.0, 1.0).acos();
+    let x = pose.rotation * Vector3::x();
+    let yaw = x.y.atan2(x.x).abs();
+    let height = (pose.translation.z - seat.z).abs();
+    let xy = (pose.translation.vector.xy() - seat.xy()).norm();
+    tilt <= task.seat_tilt_tolerance_rad
+        && yaw <= task.seat_yaw_tolerance_rad
+        && height <= task.seat_height_tolerance_m
+        && xy <= task.place_tolerance_m
+}
