@@ -5,6 +5,7 @@
 pub mod airl;
 pub mod checkpoint;
 pub mod demos;
+pub mod eval;
 pub mod rounds;
 pub mod trainer;
 pub mod transitions;

@@ -11,7 +11,7 @@ use tch::{nn, Device, Tensor};
 
 use crate::airl::{compute_train_stats, disc_loss, generator_reward, logits_expert_is_high, DiscStats, GeneratorReward};
 use crate::transitions::{ReplayBuffer, Transitions};
-use pnp_common::nets::{RewardNet, RewardNetArch};
+use pnp_common::nets::{InitRng, RewardNet, RewardNetArch};
 use pnp_learner::optim::Adam;
 use pnp_learner::rng::LearnerRng;
 
@@ -102,7 +102,7 @@ impl Airl {
     /// One discriminator per `(phase key, expert demonstrations)`.
     pub fn new(config: AirlConfig, demos: Vec<(String, Transitions)>, seed: u64, device: Device) -> anyhow::Result<Self> {
         config.validate().map_err(anyhow::Error::msg)?;
-        tch::manual_seed(seed as i64);
+        let mut init = InitRng::seed_from_u64(seed);
         let mut phases = BTreeMap::new();
         for (key, expert) in demos {
             expert.validate(&format!("expert demonstrations of phase `{key}`")).map_err(anyhow::Error::msg)?;
@@ -116,7 +116,7 @@ impl Airl {
                 bail!("phase `{key}`: {} expert transitions, fewer than `airl.demo_batch_size` = {}", expert.len(), config.demo_batch_size);
             }
             let vs = nn::VarStore::new(device);
-            let reward_net = RewardNet::new(&(vs.root() / "reward"), config.reward_net.clone());
+            let reward_net = RewardNet::new(&(vs.root() / "reward"), config.reward_net.clone(), &mut init);
             // torch.optim.Adam defaults, as imitation's `disc_opt_cls`.
             let optimizer = Adam::new(&vs, 0.9, 0.999, 1e-8);
             let replay = ReplayBuffer::new(config.gen_replay_buffer_capacity, expert.obs_dim, expert.act_dim);

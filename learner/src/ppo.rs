@@ -13,7 +13,7 @@ use crate::gae::compute_gae;
 use crate::normalize::{ObsNormalizer, RewardNormalizer};
 use crate::optim::{clip_grad_norm, Adam};
 use crate::rng::LearnerRng;
-use pnp_common::nets::{ActorCriticArch, GaussianPolicy, ValueNet};
+use pnp_common::nets::{ActorCriticArch, GaussianPolicy, InitRng, ValueNet};
 
 /// One minibatch as tensors. shapes: `obs [B, obs_dim]`, `actions [B, act_dim]`, the rest `[B]`.
 pub struct Minibatch {
@@ -131,15 +131,16 @@ pub struct Ppo {
 }
 
 impl Ppo {
-    /// A fresh agent. Weights come from tch's generator seeded with `seed`; everything drawn
-    /// later (action noise, minibatch order) from the agent's own [`LearnerRng`].
+    /// A fresh agent. Weights come from an [`InitRng`] seeded with `seed`; everything drawn
+    /// later (action noise, minibatch order) from the agent's own [`LearnerRng`]. libtorch's
+    /// global generator is never used, so agents built in parallel threads stay reproducible.
     pub fn new(config: PpoConfig, obs_dim: usize, act_dim: usize, seed: u64, total_timesteps: u64, device: Device) -> anyhow::Result<Self> {
         config.validate().map_err(anyhow::Error::msg)?;
-        tch::manual_seed(seed as i64);
         let arch = config.net.arch(obs_dim, act_dim);
         let vs = nn::VarStore::new(device);
-        let policy = GaussianPolicy::new(&(vs.root() / "pi"), &arch);
-        let value = ValueNet::new(&(vs.root() / "vf"), &arch);
+        let mut init = InitRng::seed_from_u64(seed);
+        let policy = GaussianPolicy::new(&(vs.root() / "pi"), &arch, &mut init);
+        let value = ValueNet::new(&(vs.root() / "vf"), &arch, &mut init);
         let optimizer = Adam::new(&vs, 0.9, 0.999, config.adam_eps);
         let obs_norm = config.normalize_obs.then(|| ObsNormalizer::new(obs_dim));
         let reward_norm = config.normalize_reward.then(|| RewardNormalizer::new(config.num_envs, config.gamma));

@@ -53,7 +53,9 @@ impl<E: Env + Clone> Collector<E> {
         buf.policy_version = ppo.counters.policy_version;
         let update_norm = true;
         let mut obs_in = self.obs.clone();
-        ppo.normalize_obs(&mut obs_in, update_norm);
+        // The current observations were folded into the statistics when they arrived (at the
+        // end of the previous rollout); only the very first ones are new.
+        ppo.normalize_obs(&mut obs_in, ppo.counters.num_timesteps == 0);
         while !buf.is_full() {
             let (actions, log_probs, values) = ppo.act(&obs_in);
             let mut next_obs_raw = Vec::with_capacity(n_envs * od);

@@ -1,9 +1,32 @@
 //! A multi-layer perceptron built from an [`MlpArch`] description, with the initialization that
 //! Stable-Baselines3 uses for actor-critic nets (orthogonal weights, zero biases).
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::Tensor;
+
+/// The random numbers that initialize a net: a ChaCha8 stream of its own, so that the same seed
+/// gives the same weights whatever else runs in the process (libtorch's global generator is
+/// shared by every thread).
+#[derive(Debug, Clone)]
+pub struct InitRng(pub ChaCha8Rng);
+
+impl InitRng {
+    pub fn seed_from_u64(seed: u64) -> Self {
+        Self(ChaCha8Rng::seed_from_u64(seed))
+    }
+
+    fn normals(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.0.sample::<f32, _>(StandardNormal)).collect()
+    }
+
+    fn uniforms(&mut self, n: usize, bound: f32) -> Vec<f32> {
+        (0..n).map(|_| self.0.random_range(-bound..=bound)).collect()
+    }
+}
 
 /// The non-linearity between hidden layers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,42 +83,50 @@ pub struct Mlp {
     layers: Vec<nn::Linear>,
 }
 
-fn linear_config(init: WeightInit) -> nn::LinearConfig {
-    match init {
-        WeightInit::Orthogonal { gain } => nn::LinearConfig {
-            ws_init: nn::Init::Orthogonal { gain },
-            bs_init: Some(nn::Init::Const(0.0)),
-            bias: true,
-        },
-        WeightInit::TorchDefault => nn::LinearConfig {
-            // torch.nn.Linear: kaiming_uniform_(a = sqrt(5)), i.e. U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
-            ws_init: nn::Init::Kaiming {
-                dist: nn::init::NormalOrUniform::Uniform,
-                fan: nn::init::FanInOut::FanIn,
-                non_linearity: nn::init::NonLinearity::ExplicitGain(1.0 / 3f64.sqrt()),
-            },
-            bs_init: None,
-            bias: true,
-        },
-    }
-}
-
-/// One linear layer `in_dim -> out_dim` with the given initialization.
-pub fn linear(path: nn::Path, in_dim: i64, out_dim: i64, init: WeightInit) -> nn::Linear {
-    nn::linear(path, in_dim, out_dim, linear_config(init))
+/// One linear layer `in_dim -> out_dim`, initialized from `rng`:
+/// - `Orthogonal { gain }`: the Q of a QR decomposition of a standard-normal matrix, signs fixed
+///   by R's diagonal, times `gain` (what `torch.nn.init.orthogonal_` does); zero bias.
+/// - `TorchDefault`: weights and bias uniform in +-1/sqrt(in_dim), as `torch.nn.Linear`
+///   (`kaiming_uniform_(a = sqrt(5))`).
+pub fn linear(path: nn::Path, in_dim: i64, out_dim: i64, init: WeightInit, rng: &mut InitRng) -> nn::Linear {
+    let zeros = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+    let mut layer = nn::linear(path, in_dim, out_dim, zeros);
+    let (rows, cols) = (out_dim, in_dim);
+    let (w, b) = match init {
+        WeightInit::Orthogonal { gain } => {
+            let a = Tensor::from_slice(&rng.normals((rows * cols) as usize)).view([rows, cols]);
+            let a = if rows < cols { a.tr() } else { a };
+            let (q, r) = Tensor::linalg_qr(&a, "reduced");
+            let q = q * r.diag(0).sign();
+            let q = if rows < cols { q.tr() } else { q };
+            (q * gain, Tensor::zeros([rows], (tch::Kind::Float, tch::Device::Cpu)))
+        }
+        WeightInit::TorchDefault => {
+            let bound = 1.0 / (in_dim as f32).sqrt();
+            let w = Tensor::from_slice(&rng.uniforms((rows * cols) as usize, bound)).view([rows, cols]);
+            (w, Tensor::from_slice(&rng.uniforms(rows as usize, bound)))
+        }
+    };
+    tch::no_grad(|| {
+        layer.ws.copy_(&w.to_kind(tch::Kind::Float));
+        if let Some(bs) = &mut layer.bs {
+            bs.copy_(&b);
+        }
+    });
+    layer
 }
 
 impl Mlp {
     /// Builds the hidden layers with `hidden_init` and the output layer (if any) with `out_init`.
-    pub fn new(path: &nn::Path, arch: MlpArch, hidden_init: WeightInit, out_init: WeightInit) -> Self {
+    pub fn new(path: &nn::Path, arch: MlpArch, hidden_init: WeightInit, out_init: WeightInit, rng: &mut InitRng) -> Self {
         let mut layers = Vec::new();
         let mut width = arch.in_dim;
         for (i, &h) in arch.hidden.iter().enumerate() {
-            layers.push(linear(path / i, width, h, hidden_init));
+            layers.push(linear(path / i, width, h, hidden_init, rng));
             width = h;
         }
         if let Some(out) = arch.out_dim {
-            layers.push(linear(path / arch.hidden.len(), width, out, out_init));
+            layers.push(linear(path / arch.hidden.len(), width, out, out_init, rng));
         }
         Self { arch, layers }
     }

@@ -9,7 +9,7 @@ pub mod reward;
 pub mod running_norm;
 
 pub use checkpoint::{load_net, read_net_file, save_net, NetFileError, NetHeader, NET_FILE_VERSION};
-pub use mlp::{Activation, Mlp, MlpArch, WeightInit};
+pub use mlp::{Activation, InitRng, Mlp, MlpArch, WeightInit};
 pub use policy::{ActorCriticArch, GaussianPolicy, ValueNet, THESIS_HIDDEN};
 pub use reward::{RewardNet, RewardNetArch, RewardNetKind};
 pub use running_norm::RunningNorm;

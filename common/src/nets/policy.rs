@@ -8,7 +8,7 @@ use std::f64::consts::PI;
 use tch::nn::{self, Module};
 use tch::Tensor;
 
-use super::mlp::{linear, Activation, Mlp, MlpArch, WeightInit};
+use super::mlp::{linear, Activation, InitRng, Mlp, MlpArch, WeightInit};
 
 /// The thesis's policy and value sizes (Stable-Baselines3 `net_arch=[256, 256]`, tanh).
 pub const THESIS_HIDDEN: [i64; 2] = [256, 256];
@@ -73,16 +73,16 @@ pub struct GaussianPolicy {
 
 impl GaussianPolicy {
     /// Registers `latent/*`, `action_net` and `log_std` under `path`.
-    pub fn new(path: &nn::Path, arch: &ActorCriticArch) -> Self {
+    pub fn new(path: &nn::Path, arch: &ActorCriticArch, rng: &mut InitRng) -> Self {
         let latent_arch = MlpArch {
             in_dim: arch.obs_dim,
             hidden: arch.pi_hidden.clone(),
             out_dim: None,
             activation: arch.activation,
         };
-        let latent = Mlp::new(&(path / "latent"), latent_arch, arch.init(2f64.sqrt()), arch.init(1.0));
+        let latent = Mlp::new(&(path / "latent"), latent_arch, arch.init(2f64.sqrt()), arch.init(1.0), rng);
         let latent_dim = latent.arch.output_dim();
-        let action_net = linear(path / "action_net", latent_dim, arch.act_dim, arch.init(0.01));
+        let action_net = linear(path / "action_net", latent_dim, arch.act_dim, arch.init(0.01), rng);
         let log_std = path.var("log_std", &[arch.act_dim], nn::Init::Const(arch.log_std_init));
         Self { latent, action_net, log_std }
     }
@@ -120,15 +120,15 @@ pub struct ValueNet {
 
 impl ValueNet {
     /// Registers `latent/*` and `value_net` under `path`.
-    pub fn new(path: &nn::Path, arch: &ActorCriticArch) -> Self {
+    pub fn new(path: &nn::Path, arch: &ActorCriticArch, rng: &mut InitRng) -> Self {
         let latent_arch = MlpArch {
             in_dim: arch.obs_dim,
             hidden: arch.vf_hidden.clone(),
             out_dim: None,
             activation: arch.activation,
         };
-        let latent = Mlp::new(&(path / "latent"), latent_arch, arch.init(2f64.sqrt()), arch.init(1.0));
-        let value_net = linear(path / "value_net", latent.arch.output_dim(), 1, arch.init(1.0));
+        let latent = Mlp::new(&(path / "latent"), latent_arch, arch.init(2f64.sqrt()), arch.init(1.0), rng);
+        let value_net = linear(path / "value_net", latent.arch.output_dim(), 1, arch.init(1.0), rng);
         Self { latent, value_net }
     }
 

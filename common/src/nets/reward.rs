@@ -11,7 +11,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{nn, Tensor};
 
-use super::mlp::{Activation, Mlp, MlpArch, WeightInit};
+use super::mlp::{Activation, InitRng, Mlp, MlpArch, WeightInit};
 use super::running_norm::RunningNorm;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -94,14 +94,14 @@ pub struct RewardNet {
 }
 
 impl RewardNet {
-    pub fn new(path: &nn::Path, arch: RewardNetArch) -> Self {
+    pub fn new(path: &nn::Path, arch: RewardNetArch, rng: &mut InitRng) -> Self {
         let g_arch = MlpArch {
             in_dim: arch.g_in_dim(),
             hidden: arch.reward_hidden.clone(),
             out_dim: Some(1),
             activation: arch.activation,
         };
-        let g_net = Mlp::new(&(path / "g"), g_arch, WeightInit::TorchDefault, WeightInit::TorchDefault);
+        let g_net = Mlp::new(&(path / "g"), g_arch, WeightInit::TorchDefault, WeightInit::TorchDefault, rng);
         let h_net = match arch.kind {
             RewardNetKind::Basic => None,
             RewardNetKind::Shaped => {
@@ -111,7 +111,7 @@ impl RewardNet {
                     out_dim: Some(1),
                     activation: arch.activation,
                 };
-                Some(Mlp::new(&(path / "h"), h_arch, WeightInit::TorchDefault, WeightInit::TorchDefault))
+                Some(Mlp::new(&(path / "h"), h_arch, WeightInit::TorchDefault, WeightInit::TorchDefault, rng))
             }
         };
         let g_norm = arch.normalize_input.then(|| RunningNorm::new(&(path / "g_norm"), arch.g_in_dim()));
