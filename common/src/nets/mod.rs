@@ -18,3 +18,6 @@ pub use running_norm::RunningNorm;
 pub fn default_device() -> tch::Device {
     tch::Device::cuda_if_available()
 }
+
+#[cfg(test)]
+mod tests;

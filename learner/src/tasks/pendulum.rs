@@ -11,34 +11,38 @@ use rand::Rng;
 use crate::env::{Env, StepOutcome};
 use crate::rng::LearnerRng;
 
-pub const MAX_SPEED: f32 = 8.0;
-pub const MAX_TORQUE: f32 = 2.0;
-pub const DT: f32 = 0.05;
-pub const G: f32 = 10.0;
-pub const M: f32 = 1.0;
-pub const L: f32 = 1.0;
+pub const MAX_SPEED: f64 = 8.0;
+pub const MAX_TORQUE: f64 = 2.0;
+pub const DT: f64 = 0.05;
+pub const G: f64 = 10.0;
+pub const M: f64 = 1.0;
+pub const L: f64 = 1.0;
 pub const HORIZON: usize = 200;
 
 #[derive(Debug, Clone, Default)]
 pub struct Pendulum {
-    pub theta: f32,
-    pub theta_dot: f32,
-    t: usize,
+    /// rad (float64, as gymnasium keeps it)
+    pub theta: f64,
+    /// rad/s
+    pub theta_dot: f64,
+    /// Steps taken in the episode.
+    pub t: usize,
 }
 
-fn angle_normalize(x: f32) -> f32 {
-    let pi = std::f32::consts::PI;
+fn angle_normalize(x: f64) -> f64 {
+    let pi = std::f64::consts::PI;
     (x + pi).rem_euclid(2.0 * pi) - pi
 }
 
 impl Pendulum {
     pub fn observe(&self) -> Vec<f32> {
-        vec![self.theta.cos(), self.theta.sin(), self.theta_dot]
+        vec![self.theta.cos() as f32, self.theta.sin() as f32, self.theta_dot as f32]
     }
 
     /// One step with torque `u` in N m (clipped to +-2): gymnasium's semi-implicit Euler.
     /// Returns the reward of the step.
-    pub fn step_torque(&mut self, u: f32) -> f32 {
+    pub fn step_torque(&mut self, u: f32) -> f64 {
+        let u = u as f64;
         let u = u.clamp(-MAX_TORQUE, MAX_TORQUE);
         let (th, thdot) = (self.theta, self.theta_dot);
         let cost = angle_normalize(th).powi(2) + 0.1 * thdot * thdot + 0.001 * u * u;
@@ -60,7 +64,7 @@ impl Env for Pendulum {
     }
 
     fn reset(&mut self, rng: &mut LearnerRng) -> Vec<f32> {
-        let pi = std::f32::consts::PI;
+        let pi = std::f64::consts::PI;
         self.theta = rng.0.random_range(-pi..pi);
         self.theta_dot = rng.0.random_range(-1.0..1.0);
         self.t = 0;
@@ -68,7 +72,7 @@ impl Env for Pendulum {
     }
 
     fn step(&mut self, action: &[f32]) -> StepOutcome {
-        let reward = self.step_torque(action[0].clamp(-1.0, 1.0) * MAX_TORQUE);
+        let reward = self.step_torque(action[0].clamp(-1.0, 1.0) * MAX_TORQUE as f32) as f32;
         self.t += 1;
         StepOutcome { obs: self.observe(), reward, terminated: false, truncated: self.t >= HORIZON, success: false }
     }
