@@ -24,10 +24,25 @@ fn main() {
                 last_state = ex.state();
             }
             let out = env.step(&a, &mut obs).unwrap();
+            if verbose && env.cell().time_s() > 8.5 {
+                let st = env.cell().finger_strokes();
+                let p = env.cell().pallet_pose(env.info().active).translation.vector;
+                let f = env.cell().flange_pose().translation.vector;
+                println!("   t={:.2} strokes {:.4?} grip {:?} pallet z {:.4} flange z {:.4} tilt {:.4}", env.cell().time_s(), st, env.cell().grip_state(), p.z, f.z, pnp_actor::robot::tool_tilt_rad(&env.cell().flange_pose()));
+            }
             steps += 1;
             if out.terminated || out.truncated {
                 let i = out.info;
                 let p = env.cell().pallet_pose(i.active);
+                if verbose {
+                    for c in env.cell().debug_contacts(i.active) { println!("  {c}"); }
+                    for j in 0..20u32 {
+                        let pp = env.cell().pallet_pose(j);
+                        let st = env.cell().pallet_start_pose(j).translation.vector;
+                        let up = pp.rotation * nalgebra::Vector3::z();
+                        println!("  pallet {j}: d=({:+.1},{:+.1},{:+.1}) mm tilt {:.2} deg", (pp.translation.x-st.x)*1e3, (pp.translation.y-st.y)*1e3, (pp.translation.z-st.z)*1e3, up.z.acos().to_degrees());
+                    }
+                }
                 println!("seed {s} pallet {} steps {} picked {} placed {} seated {:?} grip_fail {} safety {} expert {:?} pallet_end {:.4?}", i.active, i.episode_steps, i.picked, i.placed, i.seated, i.grip_failures, i.safety_violations, ex.state(), p.translation.vector.as_slice());
                 break;
             }

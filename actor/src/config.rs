@@ -393,7 +393,7 @@ impl Default for SolverConfig {
             num_solver_iterations: 4,
             allowed_linear_error_m: 0.0002,
             prediction_distance_m: 0.004,
-            contact_natural_frequency_hz: 60.0,
+            contact_natural_frequency_hz: 120.0,
             contact_damping_ratio: 5.0,
             allow_sleep: true,
             time_until_sleep_s: 0.1,

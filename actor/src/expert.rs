@@ -7,6 +7,9 @@ use crate::task::env::{ACT_DIM, PnpEnv};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+/// How far below the arm's tool-down reach the expert keeps its high waypoints.
+const REACH_MARGIN_M: f64 = 0.05;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExpertConfig {
@@ -72,6 +75,10 @@ impl Waypoint {
 
 pub struct Expert {
     pub cfg: ExpertConfig,
+    /// The high waypoints, lowered where the arm cannot reach them tool-down (the far corner
+    /// column of each stack tops out below 2.0 m): above the pick, approach to the place.
+    above_pick_z_m: f64,
+    approach_place_z_m: f64,
     state: Waypoint,
     entered_s: f64,
     attempts: u32,
@@ -81,7 +88,7 @@ pub struct Expert {
 
 impl Expert {
     pub fn new(cfg: ExpertConfig) -> Self {
-        Self { cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0 }
+        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0 }
     }
 
     /// Starts an episode: from home, or (holding) from above the pick.
@@ -89,6 +96,14 @@ impl Expert {
         self.state = if env.info().stage >= 1 { Waypoint::PassThrough } else { Waypoint::AbovePick };
         self.entered_s = env.cell().time_s();
         self.attempts = 0;
+        let (pick, place) = env.targets();
+        let arm = env.cell().arm();
+        let reach = |p: Vector3<f64>, z: f64| match arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z) {
+            Some(top) => z.min(top - REACH_MARGIN_M),
+            None => z,
+        };
+        self.above_pick_z_m = reach(pick, self.cfg.above_pick_z_m);
+        self.approach_place_z_m = reach(place, env.config().layout.place_approach_z_m);
     }
 
     pub fn state(&self) -> Waypoint {
@@ -107,14 +122,14 @@ impl Expert {
         let up = |p: Vector3<f64>, dz: f64| Vector3::new(p.x, p.y, p.z + dz);
         let at_z = |p: Vector3<f64>, z: f64| Vector3::new(p.x, p.y, z);
         match w {
-            Waypoint::AbovePick => (at_z(pick, c.above_pick_z_m), false),
+            Waypoint::AbovePick => (at_z(pick, self.above_pick_z_m), false),
             Waypoint::ApproachPick => (up(pick, c.pick_approach_m), false),
             Waypoint::GripHeight => (pick, false),
             Waypoint::Close => (pick, true),
             Waypoint::LiftToApproach => (up(pick, c.pick_approach_m), true),
-            Waypoint::LiftAbovePick => (at_z(pick, c.above_pick_z_m), true),
+            Waypoint::LiftAbovePick => (at_z(pick, self.above_pick_z_m), true),
             Waypoint::PassThrough => (Vector3::from(env.config().layout.pass_through_m), true),
-            Waypoint::ApproachPlace => (at_z(place, env.config().layout.place_approach_z_m), true),
+            Waypoint::ApproachPlace => (at_z(place, self.approach_place_z_m), true),
             Waypoint::AbovePlace => (up(place, c.place_approach_m), true),
             Waypoint::Place => (place, true),
             Waypoint::Release => (place, false),

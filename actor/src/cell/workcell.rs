@@ -472,7 +472,8 @@ impl Workcell {
         let active = Part::Pallet(self.active as u8);
         let np = &self.world.narrow_phase;
         let cs = &self.world.colliders;
-        let mut visit = |handle: ColliderHandle, from_robot: bool| {
+        let mut visit = |handle: ColliderHandle, part: Part| {
+            let from_robot = part.is_robot();
             for pair in np.contact_pairs_with(handle) {
                 if !pair.has_any_active_contact() {
                     continue;
@@ -482,7 +483,10 @@ impl Workcell {
                 let other_part = Part::decode(oc.user_data);
                 let force = pair.total_impulse_magnitude() as f64 / dt;
                 if from_robot {
-                    if other_part == active {
+                    // Only the gripper may touch the active pallet; an arm link touching it is a
+                    // collision like any other.
+                    let gripper = matches!(part, Part::Palm | Part::Finger(_));
+                    if other_part == active && gripper {
                         out.gripper_force_n += force;
                     } else if !other_part.is_robot() {
                         out.forbidden_force_n += force;
@@ -495,10 +499,8 @@ impl Workcell {
         };
         for (h, c) in cs.iter() {
             let part = Part::decode(c.user_data);
-            if part.is_robot() {
-                visit(h, true);
-            } else if part == active {
-                visit(h, false);
+            if part.is_robot() || part == active {
+                visit(h, part);
             }
         }
     }
@@ -600,4 +602,30 @@ impl Workcell {
 fn palm_frame_offset(flange: &Isometry3<f64>, world_offset: Vector3<f64>) -> Vector3<f64> {
     let local = flange.inverse_transform_vector(&world_offset);
     Vector3::new(local.x, local.y, 0.0)
+}
+
+impl Workcell {
+    /// Contacts of pallet `i` (diagnostics): other part, sub-shapes, deepest distance (m), normal.
+    pub fn debug_contacts(&self, i: u32) -> Vec<String> {
+        let h = self.pallet_colliders[i as usize];
+        let mut out = Vec::new();
+        for pair in self.world.narrow_phase.contact_pairs_with(h) {
+            let other = if pair.collider1 == h { pair.collider2 } else { pair.collider1 };
+            let part = Part::decode(self.world.colliders[other].user_data);
+            if let PairContacts::Rigid(r) = &pair.contacts {
+                for m in &r.manifolds {
+                    let d = m.points.iter().map(|p| p.dist).fold(f32::INFINITY, f32::min);
+                    out.push(format!("{part:?} sub {}/{} n={:?} pts {} min_dist {:.4}", m.subshape1, m.subshape2, m.local_n1, m.points.len(), d));
+                }
+            }
+        }
+        out
+    }
+}
+
+impl Workcell {
+    /// Current stroke of each finger (0 open, `stroke_m` closed).
+    pub fn finger_strokes(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| self.finger_stroke(&self.fingers[i]))
+    }
 }
