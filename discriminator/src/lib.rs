@@ -3,6 +3,7 @@
 //! PPO generator, and full-resume checkpoints. Checked against imitation 1.0.1.
 
 pub mod airl;
+pub mod bench;
 pub mod checkpoint;
 pub mod demos;
 pub mod eval;
