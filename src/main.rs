@@ -1,1 +1,226 @@
-fn main() {}
+//! `pnp`: the one command-line front end. Each subcommand validates its arguments into a
+//! config, runs, and prints either a readable table or (with `--json`) one JSON object.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use pnp_actor::WorkcellConfig;
+use pnp_actor::eval::EvalReport;
+use pnp_common::dataset::DemoPhase;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "pnp", version, about = "Learning robust pallet pick-and-place from demonstrations")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate a policy: success rates with 95% intervals, episode length, safety violations.
+    Eval {
+        #[arg(long, value_enum, default_value = "expert")]
+        policy: Policy,
+        /// `smooth`, `worn`, `harsh`, or a path to a scenario .toml.
+        #[arg(long, default_value = "smooth")]
+        scenario: String,
+        #[arg(long, default_value_t = 200, allow_negative_numbers = true)]
+        episodes: i64,
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+        seed: i64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Record expert demonstrations (pick or place episodes of exactly the horizon).
+    Demos {
+        #[arg(long, value_enum)]
+        phase: Phase,
+        #[arg(long, default_value = "smooth")]
+        scenario: String,
+        #[arg(long, default_value_t = 100, allow_negative_numbers = true)]
+        episodes: i64,
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+        seed: i64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Benchmarks (they print figures; tests never time things).
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+    /// Pictures of one episode: the cell from above and from the side with the flange's path, and
+    /// the stage flag and errors over time.
+    Render {
+        #[arg(long, value_enum, default_value = "expert")]
+        policy: Policy,
+        #[arg(long, default_value = "smooth")]
+        scenario: String,
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+        seed: i64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Environment and physics steps per second (one core; `worn`, random actions).
+    Env {
+        #[arg(long, default_value = "worn")]
+        scenario: String,
+        #[arg(long, default_value_t = 20_000, allow_negative_numbers = true)]
+        steps: i64,
+        /// Size of the vector of workcells.
+        #[arg(long, default_value_t = 8, allow_negative_numbers = true)]
+        k: i64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Policy {
+    Expert,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Phase {
+    Pick,
+    Place,
+}
+
+fn positive(name: &str, v: i64) -> Result<u64> {
+    if v <= 0 {
+        bail!("--{name} must be a positive number, got {v}");
+    }
+    Ok(v as u64)
+}
+
+fn non_negative(name: &str, v: i64) -> Result<u64> {
+    if v < 0 {
+        bail!("--{name} must not be negative, got {v}");
+    }
+    Ok(v as u64)
+}
+
+fn scenario(name: &str) -> Result<WorkcellConfig> {
+    WorkcellConfig::scenario(name).with_context(|| format!("--scenario {name}"))
+}
+
+fn progress_bar(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} {per_sec} eta {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn print_eval_table(r: &EvalReport) {
+    let pct = |x: f64| 100.0 * x;
+    println!("policy {} · scenario {} · {} episodes · seed {}", r.policy, r.scenario, r.episodes, r.seed);
+    println!("{:<10} {:>8} {:>18}", "metric", "rate", "95% interval");
+    for (name, v, ci) in [("pick", r.pick, r.pick_ci), ("place", r.place, r.place_ci), ("seated", r.seated, r.seated_ci)] {
+        println!("{:<10} {:>7.1}% {:>8.1}% - {:>5.1}%", name, pct(v), pct(ci[0]), pct(ci[1]));
+    }
+    println!("mean episode length: {:.1} steps", r.mean_steps);
+    if let Some(s) = r.mean_steps_seated {
+        println!("mean length when seated: {s:.1} steps");
+    }
+    println!("safety violations per episode: {:.3}", r.safety_violations_per_episode);
+    println!("grip failures per episode: {:.3}", r.grip_failures_per_episode);
+    println!("{} env steps in {:.1} s ({:.0} steps/s)", r.env_steps, r.wall_s, r.env_steps as f64 / r.wall_s.max(1e-9));
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Eval { policy: Policy::Expert, scenario: s, episodes, seed, json } => {
+            let episodes = positive("episodes", episodes)?;
+            let seed = non_negative("seed", seed)?;
+            let cfg = scenario(&s)?;
+            let bar = progress_bar(episodes, &format!("eval expert {s}"));
+            let report = pnp_actor::eval::evaluate_expert(cfg, episodes, seed, |done, _| bar.set_position(done))?;
+            bar.finish_and_clear();
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print_eval_table(&report);
+            }
+        }
+        Command::Demos { phase, scenario: s, episodes, seed, out } => {
+            let episodes = positive("episodes", episodes)?;
+            let seed = non_negative("seed", seed)?;
+            let cfg = scenario(&s)?;
+            let phase = match phase {
+                Phase::Pick => DemoPhase::Pick,
+                Phase::Place => DemoPhase::Place,
+            };
+            let bar = progress_bar(episodes, &format!("demos {} {s}", phase.as_str()));
+            let noise = pnp_actor::demos::DemoNoise::default();
+            let data = pnp_actor::demos::record(cfg, phase, episodes, seed, &noise, |d| bar.set_position(d))?;
+            bar.finish_and_clear();
+            data.write(&out)?;
+            let n = data.len();
+            let succeeded = (0..n)
+                .filter(|&i| {
+                    let o = data.outcome(i);
+                    match phase {
+                        DemoPhase::Pick => o.picked,
+                        DemoPhase::Place => o.placed,
+                    }
+                })
+                .count();
+            println!(
+                "wrote {} ({n} {} episodes of {} steps, layout {} {}, {succeeded} successful)",
+                out.display(),
+                phase.as_str(),
+                data.horizon(),
+                data.meta().layout.name,
+                data.meta().layout.hash()
+            );
+        }
+        Command::Bench { what: BenchWhat::Env { scenario: s, steps, k, json } } => {
+            let steps = positive("steps", steps)?;
+            let k = positive("k", k)? as usize;
+            let r = pnp_actor::bench::bench_env(&s, steps, k)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("scenario {} · {} env steps", r.scenario, r.env_steps);
+                println!("one workcell: {:.0} env steps/s, {:.0} physics steps/s, {:.1} us per env step", r.env_steps_per_sec, r.physics_steps_per_sec, r.us_per_env_step);
+                println!("reset: {:.0} us; mean awake pallets: {:.2}", r.us_per_reset, r.mean_awake_pallets);
+                println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
+            }
+        }
+        Command::Render { policy: Policy::Expert, scenario: s, seed, out } => {
+            let seed = non_negative("seed", seed)?;
+            let cfg = scenario(&s)?;
+            let (trace, info) = pnp_actor::trace::trace_expert_episode(cfg, seed)?;
+            let files = pnp_actor::render::render_episode(&trace, &out)?;
+            for f in &files {
+                println!("{}", f.display());
+            }
+            println!(
+                "pallet {}: picked {} placed {} seated {} in {} steps",
+                info.active,
+                info.picked,
+                info.placed,
+                info.seated.map_or("-".to_string(), |s| s.to_string()),
+                info.episode_steps
+            );
+        }
+    }
+    Ok(())
+}
+
+fn main() {
+    tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
+}

@@ -1,1 +1,104 @@
-//! (in progress)
+//! `pnp bench env`: environment and physics steps per second on one core (one workcell with
+//! random actions in the `worn` scenario, and a vector of K workcells), with where the time goes.
+//! Benchmarks print figures; tests never time things.
+
+use crate::CellError;
+use crate::config::{EpisodeMode, WorkcellConfig};
+use crate::task::{ACT_DIM, PnpEnv, ResetOptions, VecEnv};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EnvBench {
+    pub scenario: String,
+    pub env_steps: u64,
+    pub env_steps_per_sec: f64,
+    pub physics_steps_per_sec: f64,
+    /// Mean microseconds per environment step, and its part spent inside rapier's step.
+    pub us_per_env_step: f64,
+    pub us_per_reset: f64,
+    pub mean_awake_pallets: f64,
+    pub vec_k: usize,
+    pub vec_env_steps_per_sec: f64,
+    pub vec_physics_steps_per_sec: f64,
+}
+
+/// Random actions: a target that wanders smoothly over the workspace, and a grip command that
+/// flips now and then (uniform noise every step would only jitter in place).
+struct Wander {
+    rng: ChaCha8Rng,
+    a: [f32; ACT_DIM],
+}
+
+impl Wander {
+    fn new(seed: u64) -> Self {
+        Self { rng: ChaCha8Rng::seed_from_u64(seed), a: [0.0; ACT_DIM] }
+    }
+    fn next(&mut self) -> [f32; ACT_DIM] {
+        for x in self.a.iter_mut().take(4) {
+            *x = (*x + self.rng.random_range(-0.1..0.1f32)).clamp(-1.0, 1.0);
+        }
+        if self.rng.random_bool(0.02) {
+            self.a[4] = -self.a[4].signum().max(0.0) * 2.0 + 1.0;
+        }
+        self.a
+    }
+}
+
+pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBench, CellError> {
+    let mut cfg = WorkcellConfig::scenario(scenario)?;
+    cfg.task.episode_mode = EpisodeMode::FixedHorizon;
+    let phys_per_step = cfg.timing.physics_steps_per_env_step as f64;
+
+    // One workcell.
+    let mut env = PnpEnv::new(cfg.clone())?;
+    let mut obs = vec![0f32; env.obs_dim()];
+    let mut act = Wander::new(7);
+    let (mut resets, mut reset_s, mut awake_sum) = (0u64, 0.0, 0u64);
+    let t0 = Instant::now();
+    for i in 0..env_steps {
+        let out = env.step(&act.next(), &mut obs)?;
+        awake_sum += env.cell().awake_pallets() as u64;
+        if out.terminated || out.truncated {
+            let r0 = Instant::now();
+            env.reset(1000 + i, ResetOptions::default())?;
+            reset_s += r0.elapsed().as_secs_f64();
+            resets += 1;
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+
+    // K workcells stepped together on the same core.
+    let mut venv = VecEnv::new(&cfg, vec_k, 99)?;
+    let d = venv.obs_dim();
+    let mut vobs = vec![0f32; vec_k * d];
+    venv.reset(&mut vobs)?;
+    let mut acts = vec![0f32; vec_k * ACT_DIM];
+    let (mut rew, mut term, mut trunc) = (vec![0f32; vec_k], vec![false; vec_k], vec![false; vec_k]);
+    let mut wanders: Vec<Wander> = (0..vec_k).map(|i| Wander::new(100 + i as u64)).collect();
+    let vec_steps = (env_steps / vec_k as u64).max(1);
+    let t1 = Instant::now();
+    for _ in 0..vec_steps {
+        for (i, w) in wanders.iter_mut().enumerate() {
+            acts[i * ACT_DIM..(i + 1) * ACT_DIM].copy_from_slice(&w.next());
+        }
+        venv.step(&acts, &mut vobs, &mut rew, &mut term, &mut trunc)?;
+    }
+    let vwall = t1.elapsed().as_secs_f64();
+    let vec_rate = (vec_steps * vec_k as u64) as f64 / vwall;
+    let rate = env_steps as f64 / wall;
+    Ok(EnvBench {
+        scenario: scenario.into(),
+        env_steps,
+        env_steps_per_sec: rate,
+        physics_steps_per_sec: rate * phys_per_step,
+        us_per_env_step: wall * 1e6 / env_steps as f64,
+        us_per_reset: if resets > 0 { reset_s * 1e6 / resets as f64 } else { 0.0 },
+        mean_awake_pallets: awake_sum as f64 / env_steps as f64,
+        vec_k,
+        vec_env_steps_per_sec: vec_rate,
+        vec_physics_steps_per_sec: vec_rate * phys_per_step,
+    })
+}

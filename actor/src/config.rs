@@ -396,7 +396,7 @@ impl Default for SolverConfig {
             contact_natural_frequency_hz: 120.0,
             contact_damping_ratio: 5.0,
             allow_sleep: true,
-            time_until_sleep_s: 0.1,
+            time_until_sleep_s: 0.5,
         }
     }
 }

@@ -8,9 +8,10 @@ pub mod config;
 pub mod demos;
 pub mod eval;
 pub mod expert;
-// pub mod render; (arrives with the rendering work)
+pub mod render;
 pub mod robot;
 pub mod task;
+pub mod trace;
 
 pub use config::WorkcellConfig;
 

@@ -629,3 +629,13 @@ impl Workcell {
         [0, 1, 2].map(|i| self.finger_stroke(&self.fingers[i]))
     }
 }
+
+impl Workcell {
+    /// World positions of the finger bodies (diagnostics).
+    pub fn finger_positions(&self) -> [[f64; 3]; 3] {
+        [0, 1, 2].map(|i| {
+            let p = from_pose(self.world.bodies[self.fingers[i].body].position()).translation.vector;
+            [p.x, p.y, p.z]
+        })
+    }
+}
