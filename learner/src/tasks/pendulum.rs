@@ -77,3 +77,21 @@ impl Env for Pendulum {
         StepOutcome { obs: self.observe(), reward, terminated: false, truncated: self.t >= HORIZON, success: false }
     }
 }
+
+/// The PPO settings of the Pendulum learning-speed comparison (rl-baselines3-zoo's Pendulum-v1
+/// settings without gSDE): 4 envs x 1024 steps, minibatch 64, 10 epochs, gamma 0.9, lr 1e-3,
+/// `[64, 64]` tanh.
+pub fn ppo_config() -> crate::PpoConfig {
+    crate::PpoConfig {
+        learning_rate: crate::Schedule::Constant(1e-3),
+        num_steps: 1024,
+        num_envs: 4,
+        num_minibatches: 64,
+        update_epochs: 10,
+        gamma: 0.9,
+        gae_lambda: 0.95,
+        clip_coef: 0.2,
+        net: crate::NetConfig { pi_hidden: vec![64, 64], vf_hidden: vec![64, 64], ..Default::default() },
+        ..crate::PpoConfig::default()
+    }
+}

@@ -2,9 +2,9 @@
 //!
 //! A point moves in the plane toward a target. Observation (4 values): `[x, y, dx, dy]`, the
 //! point's position and the error `target - position` (the same kind of error feature as the
-//! thesis's `e_pick`). Action (2 values in [-1, 1]): a velocity command; the point moves by
-//! `gain * max_step_m * clip(a)` per step, plus an optional constant `drift_m` (the "changed
-//! dynamics" of the transfer benchmark). Reward: the negative distance to the target after the
+//! thesis's `e_pick`). Action (2 values): a velocity command, limited to the unit disc (a speed
+//! limit, the same in every direction); the point moves by `gain * max_step_m * a` per step,
+//! plus an optional constant `drift_m` (the "changed dynamics" of the transfer benchmark). Reward: the negative distance to the target after the
 //! move, in metres. Episodes last `horizon` steps (truncated, never terminated), so the best a
 //! policy can do is go straight to the target and stay there. Success: final distance under
 //! `success_radius_m`.
@@ -13,6 +13,12 @@ use rand::Rng;
 
 use crate::env::{Env, StepOutcome};
 use crate::rng::LearnerRng;
+
+/// Scales `a` back onto the unit disc when it lies outside.
+pub fn clip_to_disc(a: [f32; 2]) -> [f32; 2] {
+    let n = (a[0] * a[0] + a[1] * a[1]).sqrt();
+    if n > 1.0 { [a[0] / n, a[1] / n] } else { a }
+}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReachConfig {
@@ -56,14 +62,14 @@ impl Reach {
         -(obs[2] * obs[2] + obs[3] * obs[3]).sqrt()
     }
 
-    /// The optimal controller in the nominal dynamics: full speed toward the target, stopping on
-    /// it (a deadbeat step when closer than one move).
+    /// The optimal controller for this task's dynamics: the move that lands closest to the
+    /// target, i.e. full speed straight at it (drift compensated), a deadbeat step when closer
+    /// than one move. Every step's distance is then as small as any policy can make it, so the
+    /// sum of rewards is maximal.
     pub fn expert_action(&self, obs: &[f32]) -> Vec<f32> {
         let step = self.cfg.max_step_m * self.cfg.gain;
-        let (dx, dy) = (obs[2] - self.cfg.drift_m[0], obs[3] - self.cfg.drift_m[1]);
-        let d = (dx * dx + dy * dy).sqrt();
-        let scale = if d > step { 1.0 / d } else { 1.0 / step };
-        vec![(dx * scale).clamp(-1.0, 1.0), (dy * scale).clamp(-1.0, 1.0)]
+        let v = [(obs[2] - self.cfg.drift_m[0]) / step, (obs[3] - self.cfg.drift_m[1]) / step];
+        clip_to_disc([v[0], v[1]]).to_vec()
     }
 
     /// A random state's observation (start and target uniform in the arena): for held-out
@@ -99,8 +105,9 @@ impl Env for Reach {
 
     fn step(&mut self, action: &[f32]) -> StepOutcome {
         let s = self.cfg.max_step_m * self.cfg.gain;
+        let a = clip_to_disc([action[0], action[1]]);
         for i in 0..2 {
-            let a = action[i].clamp(-1.0, 1.0);
+            let a = a[i];
             let h = self.cfg.arena_half_m * 1.5;
             self.pos[i] = (self.pos[i] + s * a + self.cfg.drift_m[i]).clamp(-h, h);
         }
