@@ -64,6 +64,17 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
 }
 
 impl Airl {
+    /// Writes one phase's reward net alone as a net file (`reward`), what Stage 2 loads with
+    /// `pnp_common::nets::load_reward_net`.
+    pub fn save_reward_net(&self, phase: &str, path: &Path, layout: &ObsLayout) -> anyhow::Result<()> {
+        let p = self.phase(phase)?;
+        if layout.dim() as i64 != self.config.reward_net.obs_dim {
+            bail!("saving reward net {}: layout `{}` has {} features, the net takes {}", path.display(), layout.name, layout.dim(), self.config.reward_net.obs_dim);
+        }
+        pnp_common::nets::save_net(path, pnp_common::nets::NET_REWARD, &p.reward_net.arch, layout, &p.vs)?;
+        Ok(())
+    }
+
     /// Writes everything needed to continue bit for bit (given the same demonstrations).
     pub fn save_checkpoint(&self, path: &Path, layout: &ObsLayout) -> anyhow::Result<()> {
         let mut tensors = BTreeMap::new();

@@ -141,3 +141,22 @@ fn phases_have_separate_reward_nets() {
     assert!(err.contains("stack") && err.contains("pick") && err.contains("place"), "{err}");
     let _ = env.obs_dim();
 }
+
+/// A phase's reward net exported alone loads without knowing its architecture and gives the
+/// same g; a policy exported by the learner loads the same way.
+#[test]
+fn exported_nets_load_from_their_headers() {
+    let (ppo, airl, _) = small_setup(5);
+    let dir = tempfile::tempdir().unwrap();
+    airl.save_reward_net("reach", &dir.path().join("reach.reward"), &layout()).unwrap();
+    let (_vs, net) = pnp_common::nets::load_reward_net(&dir.path().join("reach.reward"), &layout(), tch::Device::Cpu).unwrap();
+    let obs = tch::Tensor::randn([7, 4], (tch::Kind::Float, tch::Device::Cpu));
+    let acts = tch::Tensor::zeros([7, 2], (tch::Kind::Float, tch::Device::Cpu));
+    let ours = tch::no_grad(|| airl.phases["reach"].reward_net.g(&obs, &acts));
+    assert!(ours.equal(&tch::no_grad(|| net.g(&obs, &acts))));
+    ppo.save_nets(&dir.path().join("policy"), &layout()).unwrap();
+    let ac = pnp_common::nets::load_actor_critic(&dir.path().join("policy"), &layout(), tch::Device::Cpu).unwrap();
+    assert!(tch::no_grad(|| ppo.policy.mean(&obs)).equal(&tch::no_grad(|| ac.policy.mean(&obs))));
+    let other = ObsLayout::new("thesis", &["a", "b", "c", "d"]);
+    assert!(pnp_common::nets::load_actor_critic(&dir.path().join("policy"), &other, tch::Device::Cpu).is_err());
+}

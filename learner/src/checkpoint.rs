@@ -68,6 +68,16 @@ impl Ppo {
         Ok(())
     }
 
+    /// Writes the policy and value nets alone as a net file (`actor_critic`), what actors load
+    /// with `pnp_common::nets::load_actor_critic`.
+    pub fn save_nets(&self, path: &Path, layout: &ObsLayout) -> anyhow::Result<()> {
+        if layout.dim() != self.obs_dim() {
+            bail!("saving nets {}: layout `{}` has {} features, the policy takes {}", path.display(), layout.name, layout.dim(), self.obs_dim());
+        }
+        pnp_common::nets::save_net(path, pnp_common::nets::NET_ACTOR_CRITIC, &self.arch, layout, &self.vs)?;
+        Ok(())
+    }
+
     /// Rebuilds an agent from a checkpoint made for `layout`; refuses another layout, version or
     /// a damaged file, naming which.
     pub fn load_checkpoint(path: &Path, layout: &ObsLayout, device: tch::Device) -> anyhow::Result<Self> {

@@ -223,3 +223,42 @@ pub fn copy_into_var_store(path: &Path, tensors: &BTreeMap<String, Tensor>, vs: 
     }
     Ok(())
 }
+
+/// Net kinds as recorded in net files.
+pub const NET_REWARD: &str = "reward";
+pub const NET_ACTOR_CRITIC: &str = "actor_critic";
+
+/// Reads a reward-net file whose architecture the caller does not know in advance (Stage 2,
+/// an evaluation tool): builds the net the header describes and loads it, refusing another
+/// layout. Variables live under `reward/` in the returned var store.
+pub fn load_reward_net(path: &Path, layout: &ObsLayout, device: tch::Device) -> Result<(nn::VarStore, super::RewardNet), NetFileError> {
+    let (header, _) = read_net_file(path, NET_REWARD)?;
+    let arch: super::RewardNetArch = serde_json::from_value(header.arch.clone())
+        .map_err(|e| NetFileError::NotANetFile { path: path.into(), why: format!("reward-net arch: {e}") })?;
+    let mut vs = nn::VarStore::new(device);
+    let net = super::RewardNet::new(&(vs.root() / "reward"), arch.clone(), &mut super::InitRng::seed_from_u64(0));
+    load_net(path, NET_REWARD, &arch, layout, &mut vs)?;
+    Ok((vs, net))
+}
+
+/// An actor-critic net loaded from its file (for actors: policy inference without the learner).
+pub struct LoadedActorCritic {
+    pub vs: nn::VarStore,
+    pub arch: super::ActorCriticArch,
+    pub policy: super::GaussianPolicy,
+    pub value: super::ValueNet,
+}
+
+/// Reads an actor-critic file (`pi/`, `vf/` variables) written by the learner, building the
+/// nets its header describes; refuses another layout.
+pub fn load_actor_critic(path: &Path, layout: &ObsLayout, device: tch::Device) -> Result<LoadedActorCritic, NetFileError> {
+    let (header, _) = read_net_file(path, NET_ACTOR_CRITIC)?;
+    let arch: super::ActorCriticArch = serde_json::from_value(header.arch.clone())
+        .map_err(|e| NetFileError::NotANetFile { path: path.into(), why: format!("actor-critic arch: {e}") })?;
+    let mut vs = nn::VarStore::new(device);
+    let mut rng = super::InitRng::seed_from_u64(0);
+    let policy = super::GaussianPolicy::new(&(vs.root() / "pi"), &arch, &mut rng);
+    let value = super::ValueNet::new(&(vs.root() / "vf"), &arch, &mut rng);
+    load_net(path, NET_ACTOR_CRITIC, &arch, layout, &mut vs)?;
+    Ok(LoadedActorCritic { vs, arch, policy, value })
+}

@@ -8,7 +8,10 @@ pub mod policy;
 pub mod reward;
 pub mod running_norm;
 
-pub use checkpoint::{load_net, read_net_file, save_net, NetFileError, NetHeader, NET_FILE_VERSION};
+pub use checkpoint::{
+    load_actor_critic, load_net, load_reward_net, read_net_file, save_net, LoadedActorCritic, NetFileError, NetHeader, NET_ACTOR_CRITIC,
+    NET_FILE_VERSION, NET_REWARD,
+};
 pub use mlp::{Activation, InitRng, Mlp, MlpArch, WeightInit};
 pub use policy::{ActorCriticArch, GaussianPolicy, ValueNet, THESIS_HIDDEN};
 pub use reward::{RewardNet, RewardNetArch, RewardNetKind};
