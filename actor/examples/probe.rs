@@ -36,6 +36,7 @@ fn main() {
                 let p = env.cell().pallet_pose(i.active);
                 if verbose {
                     for c in env.cell().debug_contacts(i.active) { println!("  {c}"); }
+                    println!("  fingers {:.4?} flange {:.4?}", env.cell().finger_positions(), env.cell().flange_pose().translation.vector.as_slice());
                     for j in 0..20u32 {
                         let pp = env.cell().pallet_pose(j);
                         let st = env.cell().pallet_start_pose(j).translation.vector;

@@ -468,6 +468,17 @@ impl WorkcellConfig {
                 return bad("motion.workspace_min", format!("axis {i}: min {} must be below max {}", self.motion.workspace_min[i], self.motion.workspace_max[i]));
             }
         }
+        // Every pick and place target must be inside the action workspace, or the policy could
+        // never command them.
+        for i in 0..self.layout.pallet_count {
+            for (what, t) in [("pick", crate::cell::layout::pick_target(&self.layout, i)), ("place", crate::cell::layout::place_target(&self.layout, i))] {
+                for (axis, v) in t.iter().enumerate() {
+                    if *v < self.motion.workspace_min[axis] || *v > self.motion.workspace_max[axis] {
+                        return bad("motion.workspace_min", format!("the {what} target of pallet {i} ({:.3}, {:.3}, {:.3}) lies outside motion.workspace_min/max", t.x, t.y, t.z));
+                    }
+                }
+            }
+        }
         if !(self.motion.max_speed_m_s > 0.0) || !(self.motion.max_accel_m_s2 > 0.0) {
             return bad("motion.max_speed_m_s", "speed and acceleration limits must be positive".into());
         }

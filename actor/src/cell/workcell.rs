@@ -93,6 +93,9 @@ pub struct Workcell {
     physics_steps: u64,
     /// A release commanded since the last step, reported by the next one.
     pending_release: bool,
+    /// The colliders whose contacts matter (robot, gripper, active pallet), listed at reset so
+    /// the per-step accounting does not scan the whole world.
+    watched: Vec<(ColliderHandle, Part)>,
 }
 
 /// Converts a nalgebra pose (f64, the kinematics) to rapier's (glam, f32).
@@ -151,10 +154,12 @@ impl Workcell {
             time_s: 0.0,
             physics_steps: 0,
             pending_release: false,
+            watched: Vec::new(),
         };
         let home = cell.cfg.layout.home_m;
+        let first = layout::visiting_order(&cell.cfg.layout)[0];
         cell.reset(&ResetSpec {
-            active: 16,
+            active: first,
             column_offsets: [[0.0; 3]; 4],
             frictions: vec![cell.cfg.pallet.friction; cell.cfg.layout.pallet_count as usize],
             spheres: Vec::new(),
@@ -398,6 +403,13 @@ impl Workcell {
             self.grip_joint = Some(world.insert_impulse_joint(self.palm, active_body, joint));
             self.grip = GripState::Holding;
         }
+        let active_part = Part::Pallet(spec.active as u8);
+        self.watched = world
+            .colliders
+            .iter()
+            .map(|(h, c)| (h, Part::decode(c.user_data)))
+            .filter(|(_, p)| p.is_robot() || *p == active_part)
+            .collect();
         self.world = world;
         self.active = spec.active;
         self.time_s = 0.0;
@@ -497,11 +509,8 @@ impl Workcell {
                 }
             }
         };
-        for (h, c) in cs.iter() {
-            let part = Part::decode(c.user_data);
-            if part.is_robot() || part == active {
-                visit(h, part);
-            }
+        for &(h, part) in &self.watched {
+            visit(h, part);
         }
     }
 

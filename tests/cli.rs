@@ -1,0 +1,64 @@
+//! The CLI contract that later checks rely on, exercised through the real binary.
+
+use std::process::Command;
+
+fn pnp(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_pnp")).args(args).output().expect("run pnp")
+}
+
+#[test]
+fn eval_json_has_the_contract_fields() {
+    let out = pnp(&["eval", "--policy", "expert", "--scenario", "smooth", "--episodes", "2", "--seed", "3", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["episodes"], 2);
+    for k in ["pick", "place", "seated"] {
+        let r = v[k].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&r), "{k} = {r}");
+        let ci = v[format!("{k}_ci")].as_array().unwrap();
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        assert!(lo <= r && r <= hi, "{k} {r} outside [{lo}, {hi}]");
+    }
+    assert!(v["mean_steps"].as_f64().unwrap() > 0.0);
+    assert!(v["safety_violations_per_episode"].as_f64().unwrap() >= 0.0);
+}
+
+#[test]
+fn bad_arguments_get_a_clear_error_and_a_non_zero_exit() {
+    for (args, needle) in [
+        (vec!["eval", "--scenario", "muddy", "--episodes", "1"], "unknown scenario `muddy`"),
+        (vec!["eval", "--episodes", "-4"], "--episodes must be a positive number, got -4"),
+        (vec!["demos", "--phase", "pick", "--episodes", "0", "--out", "x.safetensors"], "--episodes must be a positive number"),
+        (vec!["eval", "--seed", "-1", "--episodes", "1"], "--seed must not be negative"),
+    ] {
+        let out = pnp(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn a_scenario_file_with_a_workspace_that_misses_the_targets_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("far.toml");
+    std::fs::write(&f, "scenario = \"far\"\n[motion]\nworkspace_min = [3.0, -1.7, 0.6, -3.14]\nworkspace_max = [4.0, 1.7, 2.1, 3.14]\n").unwrap();
+    let out = pnp(&["eval", "--scenario", f.to_str().unwrap(), "--episodes", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("motion.workspace"), "{err}");
+}
+
+#[test]
+fn demos_write_a_dataset_of_fixed_horizon_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("pick.safetensors");
+    let out = pnp(&["demos", "--phase", "pick", "--scenario", "smooth", "--episodes", "2", "--seed", "1", "--out", f.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let data = pnp_common::dataset::DemoDataset::read(&f, None).unwrap();
+    assert_eq!(data.len(), 2);
+    assert_eq!(data.horizon(), 600);
+    assert_eq!(data.meta().layout.name, "thesis+target");
+    // The expert picked in both episodes and then held still.
+    assert!((0..2).all(|i| data.outcome(i).picked));
+}
