@@ -138,11 +138,9 @@ impl Airl {
             .with_context(|| format!("loading {}", path.display()))?;
         let given: Vec<String> = demos.iter().map(|(k, _)| k.clone()).collect();
         let saved: Vec<String> = state.phases.keys().cloned().collect();
-        if {
-            let mut g = given.clone();
-            g.sort();
-            g != saved
-        } {
+        let mut given_sorted = given.clone();
+        given_sorted.sort();
+        if given_sorted != saved {
             bail!("{}: checkpoint has phases {saved:?}, demonstrations were given for {given:?}", path.display());
         }
         for (key, t) in &demos {

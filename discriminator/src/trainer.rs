@@ -55,7 +55,7 @@ impl AirlConfig {
                 self.gen_replay_buffer_capacity, self.demo_batch_size
             ));
         }
-        if !(self.disc_learning_rate > 0.0) {
+        if !(self.disc_learning_rate.is_finite() && self.disc_learning_rate > 0.0) {
             return Err(format!("`airl.disc_learning_rate` must be positive, got {}", self.disc_learning_rate));
         }
         Ok(())

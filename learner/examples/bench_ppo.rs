@@ -2,8 +2,7 @@
 //! e.g. `-- 2 256,256 256 cpu` (the thesis sizes) or `-- 2 64,64 64 cpu` (SB3's defaults).
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    let mut opts = pnp_learner::bench::BenchOpts::default();
-    opts.threads = a.get(1).map(|s| s.parse().unwrap());
+    let mut opts = pnp_learner::bench::BenchOpts { threads: a.get(1).map(|s| s.parse().unwrap()), ..Default::default() };
     if let Some(h) = a.get(2) {
         opts.hidden = h.split(',').map(|x| x.parse().unwrap()).collect();
     }

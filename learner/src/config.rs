@@ -49,6 +49,11 @@ pub struct PpoConfig {
     pub net: NetConfig,
 }
 
+/// Finite and above zero (NaN is not).
+fn is_positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
 /// Net sizes independent of the environment's dimensions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -137,7 +142,7 @@ impl PpoConfig {
         if self.num_envs == 0 {
             return Err("`ppo.num_envs` must be at least 1, got 0".into());
         }
-        if self.num_minibatches == 0 || b % self.num_minibatches != 0 {
+        if self.num_minibatches == 0 || !b.is_multiple_of(self.num_minibatches) {
             return Err(format!(
                 "`ppo.num_minibatches` must divide the batch size (num_steps * num_envs), got {b} / {}",
                 self.num_minibatches
@@ -155,19 +160,19 @@ impl PpoConfig {
             }
         }
         for (key, v) in [("clip_coef", self.clip_coef), ("max_grad_norm", self.max_grad_norm), ("adam_eps", self.adam_eps)] {
-            if !(v > 0.0 && v.is_finite()) {
+            if !is_positive(v) {
                 return Err(format!("`ppo.{key}` must be positive, got {v}"));
             }
         }
         for (key, v) in [("ent_coef", self.ent_coef), ("vf_coef", self.vf_coef)] {
-            if !(v >= 0.0 && v.is_finite()) {
+            if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("`ppo.{key}` must be non-negative, got {v}"));
             }
         }
-        if let Some(v) = self.clip_coef_vf && !(v > 0.0) {
+        if let Some(v) = self.clip_coef_vf && !is_positive(v) {
             return Err(format!("`ppo.clip_coef_vf` must be positive when set, got {v}"));
         }
-        if let Some(v) = self.target_kl && !(v > 0.0) {
+        if let Some(v) = self.target_kl && !is_positive(v) {
             return Err(format!("`ppo.target_kl` must be positive when set, got {v}"));
         }
         self.learning_rate.validate("ppo.learning_rate")?;

@@ -26,18 +26,18 @@ pub fn compute_gae(
     gae_lambda: f32,
 ) -> (Vec<f32>, Vec<f32>) {
     let n = rewards.len();
-    assert!(num_envs > 0 && n % num_envs == 0, "compute_gae: {n} rewards do not fill whole steps of {num_envs} envs");
+    assert!(num_envs > 0 && n.is_multiple_of(num_envs), "compute_gae: {n} rewards do not fill whole steps of {num_envs} envs");
     for (name, len) in [("values", values.len()), ("terminated", terminated.len()), ("truncated", truncated.len()), ("truncation_values", truncation_values.len())] {
         assert_eq!(len, n, "compute_gae: `{name}` has {len} entries, rewards have {n}");
     }
     assert_eq!(last_values.len(), num_envs, "compute_gae: `last_values` must have one entry per env");
     let num_steps = n / num_envs;
     let mut advantages = vec![0f32; n];
-    for env in 0..num_envs {
+    for (env, &last_value) in last_values.iter().enumerate() {
         let mut last_gae_lam = 0f32;
         for t in (0..num_steps).rev() {
             let i = t * num_envs + env;
-            let next_values = if t + 1 == num_steps { last_values[env] } else { values[i + num_envs] };
+            let next_values = if t + 1 == num_steps { last_value } else { values[i + num_envs] };
             let next_value = if terminated[i] {
                 0.0
             } else if truncated[i] {

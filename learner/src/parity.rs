@@ -60,7 +60,8 @@ pub fn max_scaled_diff(ours: &tch::Tensor, theirs: &tch::Tensor) -> (f64, usize)
     let mut worst = (0.0, 0);
     for (i, (x, y)) in a.iter().zip(&b).enumerate() {
         let d = (x - y).abs() / y.abs().max(1.0);
-        if !(d <= worst.0) {
+        // NaN counts as the worst difference.
+        if d.is_nan() || d > worst.0 {
             worst = (d, i);
         }
     }

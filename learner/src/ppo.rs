@@ -152,7 +152,7 @@ impl Ppo {
             policy,
             value,
             optimizer,
-            rng: LearnerRng::seed_from_u64(seed ^ 0x5EED_0F_AC70),
+            rng: LearnerRng::seed_from_u64(seed ^ 0x5EED_0FAC),
             obs_norm,
             reward_norm,
             counters: Counters::default(),

@@ -13,7 +13,7 @@ fn pendulum_matches_gymnasium() {
     require_python_modules(&["gymnasium", "safetensors"]).unwrap();
     let (k, s) = (8i64, 100i64);
     tch::manual_seed(0);
-    let states = (Tensor::rand([k, 2], (Kind::Double, tch::Device::Cpu)) * 2.0 - 1.0) * Tensor::from_slice(&[3.14f64, 6.0]);
+    let states = (Tensor::rand([k, 2], (Kind::Double, tch::Device::Cpu)) * 2.0 - 1.0) * Tensor::from_slice(&[std::f64::consts::PI, 6.0]);
     let torques = Tensor::randn([k, s], (Kind::Float, tch::Device::Cpu)) * 1.5;
     let dir = tempfile::tempdir().unwrap();
     let (inp, outp) = (dir.path().join("in"), dir.path().join("out"));

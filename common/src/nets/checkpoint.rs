@@ -16,8 +16,11 @@ use tch::{nn, Kind, Tensor};
 
 use crate::layout::{LayoutMismatch, ObsLayout};
 
+/// Named tensors and the string metadata of one tensor file.
+pub type TensorFile = (BTreeMap<String, Tensor>, HashMap<String, String>);
+
 /// Reads a whole file of tensors written by [`encode_tensors`] (or by the parity scripts).
-pub fn read_tensor_file(path: &Path) -> Result<(BTreeMap<String, Tensor>, HashMap<String, String>), NetFileError> {
+pub fn read_tensor_file(path: &Path) -> Result<TensorFile, NetFileError> {
     let bytes = std::fs::read(path).map_err(|source| NetFileError::Io { path: path.into(), source })?;
     decode_tensors(path, &bytes)
 }
@@ -41,7 +44,7 @@ pub enum NetFileError {
     #[error("{path}: architecture mismatch: file has {found}, expected {expected}")]
     Architecture { path: PathBuf, expected: String, found: String },
     #[error("{path}: {source}")]
-    Layout { path: PathBuf, source: LayoutMismatch },
+    Layout { path: PathBuf, source: Box<LayoutMismatch> },
     #[error("{path}: checksum mismatch (file damaged): recorded {recorded}, computed {computed}")]
     Checksum { path: PathBuf, recorded: String, computed: String },
     #[error("{path}: tensor `{name}`: {why}")]
@@ -81,7 +84,7 @@ pub fn encode_tensors(tensors: &BTreeMap<String, Tensor>, mut metadata: HashMap<
 }
 
 /// Parses bytes written by [`encode_tensors`], verifying the checksum.
-pub fn decode_tensors(path: &Path, bytes: &[u8]) -> Result<(BTreeMap<String, Tensor>, HashMap<String, String>), NetFileError> {
+pub fn decode_tensors(path: &Path, bytes: &[u8]) -> Result<TensorFile, NetFileError> {
     let not = |why: String| NetFileError::NotANetFile { path: path.to_path_buf(), why };
     let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| not(e.to_string()))?;
     let metadata = meta.metadata().clone().unwrap_or_default();
@@ -196,7 +199,7 @@ pub fn load_net(
     let (header, tensors) = read_net_file(path, net)?;
     layout
         .check(&format!("{net} net"), &header.layout_name, &header.layout_hash, header.layout_dim)
-        .map_err(|source| NetFileError::Layout { path: path.into(), source })?;
+        .map_err(|source| NetFileError::Layout { path: path.into(), source: Box::new(source) })?;
     let expected = serde_json::to_value(arch).expect("arch serializes");
     if expected != header.arch {
         return Err(NetFileError::Architecture { path: path.into(), expected: expected.to_string(), found: header.arch.to_string() });
