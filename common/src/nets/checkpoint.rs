@@ -137,8 +137,9 @@ pub fn var_store_tensors(vs: &nn::VarStore) -> BTreeMap<String, Tensor> {
     vs.variables().into_iter().collect()
 }
 
-/// Writes a net file atomically.
-pub fn save_net(path: &Path, net: &str, arch: &impl serde::Serialize, layout: &ObsLayout, vs: &nn::VarStore) -> Result<(), NetFileError> {
+/// A net file's bytes (what [`save_net`] writes): for sending weights as a versioned,
+/// checksummed blob instead of a file.
+pub fn encode_net(net: &str, arch: &impl serde::Serialize, layout: &ObsLayout, vs: &nn::VarStore) -> Vec<u8> {
     let mut meta = HashMap::new();
     meta.insert("format".into(), FORMAT_TAG.into());
     meta.insert("version".into(), NET_FILE_VERSION.to_string());
@@ -147,7 +148,12 @@ pub fn save_net(path: &Path, net: &str, arch: &impl serde::Serialize, layout: &O
     meta.insert("layout_name".into(), layout.name.clone());
     meta.insert("layout_hash".into(), layout.hash());
     meta.insert("layout_dim".into(), layout.dim().to_string());
-    let bytes = encode_tensors(&var_store_tensors(vs), meta);
+    encode_tensors(&var_store_tensors(vs), meta)
+}
+
+/// Writes a net file atomically.
+pub fn save_net(path: &Path, net: &str, arch: &impl serde::Serialize, layout: &ObsLayout, vs: &nn::VarStore) -> Result<(), NetFileError> {
+    let bytes = encode_net(net, arch, layout, vs);
     crate::write_atomic(path, &bytes).map_err(|source| NetFileError::Write { path: path.into(), source })
 }
 
@@ -155,7 +161,13 @@ pub fn save_net(path: &Path, net: &str, arch: &impl serde::Serialize, layout: &O
 /// `net` net; the caller checks the layout and architecture (see [`load_net`]).
 pub fn read_net_file(path: &Path, net: &str) -> Result<(NetHeader, BTreeMap<String, Tensor>), NetFileError> {
     let bytes = std::fs::read(path).map_err(|source| NetFileError::Io { path: path.into(), source })?;
-    let (tensors, meta) = decode_tensors(path, &bytes)?;
+    decode_net(path, &bytes, net)
+}
+
+/// Parses net-file bytes (from a file or a message; `path` only names the source in errors),
+/// checking format, version, checksum and that it is a `net` net.
+pub fn decode_net(path: &Path, bytes: &[u8], net: &str) -> Result<(NetHeader, BTreeMap<String, Tensor>), NetFileError> {
+    let (tensors, meta) = decode_tensors(path, bytes)?;
     let get = |k: &str| {
         meta.get(k).cloned().ok_or_else(|| NetFileError::NotANetFile { path: path.into(), why: format!("no `{k}` in its header") })
     };
