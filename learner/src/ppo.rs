@@ -273,7 +273,9 @@ impl Ppo {
         let b_values = Tensor::from_slice(&buf.values).to_device(self.device);
         let mb_size = cfg.minibatch_size();
 
-        let (mut pg, mut vl, mut ent, mut kl, mut cf) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        // Per-minibatch terms stay tensors until the end (one device sync per update, not five
+        // per minibatch); only the target-KL check needs approx_kl at once.
+        let mut terms_log: Vec<Tensor> = Vec::new();
         let mut stopped = false;
         let mut epochs_done = 0;
         'epochs: for _epoch in 0..cfg.update_epochs {
@@ -289,9 +291,8 @@ impl Ppo {
                     old_values: b_values.index_select(0, &idx),
                 };
                 let terms = ppo_losses(&self.policy, &self.value, &mb, &cfg);
-                let approx_kl = terms.approx_kl.double_value(&[]);
                 if let Some(target_kl) = cfg.target_kl
-                    && approx_kl > 1.5 * target_kl
+                    && terms.approx_kl.double_value(&[]) > 1.5 * target_kl
                 {
                     stopped = true;
                     break 'epochs;
@@ -300,30 +301,38 @@ impl Ppo {
                 terms.loss.backward();
                 clip_grad_norm(self.optimizer.params(), cfg.max_grad_norm);
                 self.optimizer.step(lr);
-                pg.push(terms.policy_loss.double_value(&[]));
-                vl.push(terms.value_loss.double_value(&[]));
-                ent.push(-terms.entropy_loss.double_value(&[]));
-                kl.push(approx_kl);
-                cf.push(terms.clip_fraction.double_value(&[]));
+                terms_log.push(tch::no_grad(|| {
+                    Tensor::stack(
+                        &[&terms.policy_loss, &terms.value_loss, &(-&terms.entropy_loss), &terms.approx_kl, &terms.clip_fraction],
+                        0,
+                    )
+                }));
             }
             epochs_done += 1;
         }
+        let minibatches_done = terms_log.len();
+        // means over the minibatches applied: [policy_loss, value_loss, entropy, approx_kl, clip_fraction]
+        let means: Vec<f64> = if terms_log.is_empty() {
+            vec![f64::NAN; 5]
+        } else {
+            Vec::<f64>::try_from(Tensor::stack(&terms_log, 0).to_kind(Kind::Double).mean_dim(0, false, Kind::Double).to_device(Device::Cpu))
+                .expect("five means")
+        };
         self.counters.num_updates += 1;
         self.counters.policy_version += 1;
         let secs = start.elapsed().as_secs_f64();
-        let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
         UpdateStats {
-            policy_loss: mean(&pg),
-            value_loss: mean(&vl),
-            entropy: mean(&ent),
-            approx_kl: mean(&kl),
-            clip_fraction: mean(&cf),
+            policy_loss: means[0],
+            value_loss: means[1],
+            entropy: means[2],
+            approx_kl: means[3],
+            clip_fraction: means[4],
             explained_variance: explained_variance(&buf.values, &buf.returns),
             action_std: tch::no_grad(|| self.policy.log_std.exp().mean(Kind::Float).double_value(&[])),
             learning_rate: lr,
-            samples_per_s: (pg.len() * mb_size) as f64 / secs,
+            samples_per_s: (minibatches_done * mb_size) as f64 / secs,
             epochs_done,
-            minibatches_done: pg.len(),
+            minibatches_done,
             stopped_by_target_kl: stopped,
             update_seconds: secs,
         }
