@@ -78,6 +78,18 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// PPO update and AIRL discriminator throughput, with Stable-Baselines3 and imitation
+    /// measured in the same run and the ratios.
+    Learner {
+        /// libtorch threads for both sides.
+        #[arg(long, default_value_t = 2)]
+        threads: i32,
+        /// Skip the Python reference measurements.
+        #[arg(long)]
+        no_reference: bool,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -194,6 +206,15 @@ fn run(cli: Cli) -> Result<()> {
                 println!("one workcell: {:.0} env steps/s, {:.0} physics steps/s, {:.1} us per env step", r.env_steps_per_sec, r.physics_steps_per_sec, r.us_per_env_step);
                 println!("reset: {:.0} us; mean awake pallets: {:.2}", r.us_per_reset, r.mean_awake_pallets);
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
+            }
+        }
+        Command::Bench { what: BenchWhat::Learner { threads, no_reference, json } } => {
+            let opts = pnp_learner::bench::BenchOpts { threads: Some(threads), with_reference: !no_reference, ..Default::default() };
+            let v = pnp_discriminator::bench::bench_learner(&opts)?;
+            if json {
+                println!("{}", serde_json::to_string(&v)?);
+            } else {
+                println!("{}", serde_json::to_string_pretty(&v)?);
             }
         }
         Command::Render { policy: Policy::Expert, scenario: s, seed, out } => {
