@@ -45,8 +45,17 @@ pub struct PpoConfig {
     pub normalize_reward: bool,
     /// Adam epsilon (Stable-Baselines3 sets 1e-5 for PPO).
     pub adam_eps: f64,
+    /// On CPU with two or more libtorch threads, compute each minibatch's policy and value
+    /// halves on two threads of one libtorch thread each (the losses share no parameters).
+    /// Gives the numbers of the sequential computation on one thread.
+    #[serde(default = "default_true")]
+    pub parallel_nets: bool,
     /// Policy and value nets.
     pub net: NetConfig,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// Finite and above zero (NaN is not).
@@ -114,6 +123,7 @@ impl Default for PpoConfig {
             normalize_obs: false,
             normalize_reward: false,
             adam_eps: 1e-5,
+            parallel_nets: true,
             net: NetConfig::default(),
         }
     }

@@ -83,6 +83,11 @@ pub struct Mlp {
     layers: Vec<nn::Linear>,
 }
 
+/// A linear layer sharing `l`'s parameter tensors.
+pub fn shallow_clone_linear(l: &nn::Linear) -> nn::Linear {
+    nn::Linear { ws: l.ws.shallow_clone(), bs: l.bs.as_ref().map(Tensor::shallow_clone) }
+}
+
 /// One linear layer `in_dim -> out_dim`, initialized from `rng`:
 /// - `Orthogonal { gain }`: the Q of a QR decomposition of a standard-normal matrix, signs fixed
 ///   by R's diagonal, times `gain` (what `torch.nn.init.orthogonal_` does); zero bias.
@@ -129,6 +134,12 @@ impl Mlp {
             layers.push(linear(path / arch.hidden.len(), width, out, out_init, rng));
         }
         Self { arch, layers }
+    }
+
+    /// The same net sharing the same parameter tensors (and their gradients): for running it
+    /// on another thread (`Tensor` is `Send` but not `Sync`).
+    pub fn shallow_clone(&self) -> Self {
+        Self { arch: self.arch.clone(), layers: self.layers.iter().map(shallow_clone_linear).collect() }
     }
 
     /// shape: `[batch, in_dim] -> [batch, output_dim]`.

@@ -8,7 +8,7 @@ use std::f64::consts::PI;
 use tch::nn::{self, Module};
 use tch::Tensor;
 
-use super::mlp::{linear, Activation, InitRng, Mlp, MlpArch, WeightInit};
+use super::mlp::{linear, shallow_clone_linear, Activation, InitRng, Mlp, MlpArch, WeightInit};
 
 /// The thesis's policy and value sizes (Stable-Baselines3 `net_arch=[256, 256]`, tanh).
 pub const THESIS_HIDDEN: [i64; 2] = [256, 256];
@@ -135,5 +135,10 @@ impl ValueNet {
     /// shape: `[batch, obs_dim] -> [batch]`.
     pub fn forward(&self, obs: &Tensor) -> Tensor {
         self.value_net.forward(&self.latent.forward(obs)).squeeze_dim(-1)
+    }
+
+    /// The same net on the same parameter tensors, for another thread.
+    pub fn shallow_clone(&self) -> Self {
+        Self { latent: self.latent.shallow_clone(), value_net: shallow_clone_linear(&self.value_net) }
     }
 }
