@@ -5,6 +5,7 @@ pub mod atomic_file;
 pub mod dataset;
 pub mod layout;
 pub mod nets;
+pub mod runspec;
 
 pub use atomic_file::write_atomic;
 pub use dataset::{DatasetError, DemoDataset, DemoMeta, DemoPhase, Episode, Outcome, Transition};

@@ -15,6 +15,7 @@ pub mod normalize;
 pub mod optim;
 pub mod parity;
 pub mod ppo;
+pub mod registry;
 pub mod rng;
 pub mod rollout;
 pub mod schedule;
