@@ -89,6 +89,12 @@ pub fn ppo_losses(policy: &GaussianPolicy, value: &ValueNet, mb: &Minibatch, cfg
     LossTerms { loss, policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction }
 }
 
+/// One row of per-minibatch diagnostics: `[policy_loss, value_loss, entropy, approx_kl,
+/// clip_fraction]`, kept on the device until the update ends.
+fn log_row(t: &LossTerms) -> Tensor {
+    tch::no_grad(|| Tensor::stack(&[&t.policy_loss, &t.value_loss, &(-&t.entropy_loss), &t.approx_kl, &t.clip_fraction], 0))
+}
+
 impl Minibatch {
     fn shallow_clone(&self) -> Self {
         Self {
@@ -102,7 +108,10 @@ impl Minibatch {
     }
 }
 
-/// Diagnostics of one update (means over the minibatches applied, as Stable-Baselines3 logs).
+/// Diagnostics of one update, aggregated as Stable-Baselines3 logs them: `policy_loss`,
+/// `value_loss`, `entropy` and `clip_fraction` are means over every minibatch evaluated (the one
+/// that tripped `target_kl`, not applied, included); `approx_kl` is the mean over the minibatches
+/// of the last epoch evaluated.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct UpdateStats {
     pub policy_loss: f64,
@@ -300,7 +309,10 @@ impl Ppo {
 
         // Per-minibatch terms stay tensors until the end (one device sync per update, not five
         // per minibatch); only the target-KL check needs approx_kl at once.
-        let mut terms_log: Vec<Tensor> = Vec::new();
+        // (epoch, [policy_loss, value_loss, entropy, approx_kl, clip_fraction]) of every minibatch
+        // evaluated, the one that tripped target_kl included (as Stable-Baselines3 logs them).
+        let mut terms_log: Vec<(usize, Tensor)> = Vec::new();
+        let mut minibatches_done = 0;
         // Two threads of one libtorch thread each, on CPU with at least two threads allowed.
         let threads_before = tch::get_num_threads();
         let parallel = cfg.parallel_nets && self.device == Device::Cpu && threads_before >= 2;
@@ -327,7 +339,7 @@ impl Ppo {
         });
         let mut stopped = false;
         let mut epochs_done = 0;
-        'epochs: for _epoch in 0..cfg.update_epochs {
+        'epochs: for epoch in 0..cfg.update_epochs {
             let perm = self.rng.permutation(n);
             for chunk in perm.chunks(mb_size) {
                 let idx = Tensor::from_slice(chunk).to_device(self.device);
@@ -339,7 +351,7 @@ impl Ppo {
                     returns: b_returns.index_select(0, &idx),
                     old_values: b_values.index_select(0, &idx),
                 };
-                let terms = if let Some((jobs, results)) = &value_worker {
+                if let Some((jobs, results)) = &value_worker {
                     // The value half on the worker thread, the policy half here, one libtorch
                     // thread each: the same numbers as the sequential computation on one
                     // thread, in about 0.6 of its time on two cores.
@@ -351,14 +363,16 @@ impl Ppo {
                         (&policy_loss + cfg.ent_coef * &entropy_loss).backward();
                     }
                     let value_loss = results.recv().expect("value-loss worker alive");
+                    let loss = (&policy_loss + cfg.ent_coef * &entropy_loss + cfg.vf_coef * &value_loss).detach();
+                    let terms = LossTerms { loss, policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction };
+                    terms_log.push((epoch, log_row(&terms)));
                     if kl_stop {
                         stopped = true;
                         break 'epochs;
                     }
-                    let loss = (&policy_loss + cfg.ent_coef * &entropy_loss + cfg.vf_coef * &value_loss).detach();
-                    LossTerms { loss, policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction }
                 } else {
                     let terms = ppo_losses(&self.policy, &self.value, &mb, &cfg);
+                    terms_log.push((epoch, log_row(&terms)));
                     if let Some(target_kl) = cfg.target_kl
                         && terms.approx_kl.double_value(&[]) > 1.5 * target_kl
                     {
@@ -367,16 +381,10 @@ impl Ppo {
                     }
                     self.optimizer.zero_grad();
                     terms.loss.backward();
-                    terms
-                };
+                }
                 clip_grad_norm(self.optimizer.params(), cfg.max_grad_norm);
                 self.optimizer.step(lr);
-                terms_log.push(tch::no_grad(|| {
-                    Tensor::stack(
-                        &[&terms.policy_loss, &terms.value_loss, &(-&terms.entropy_loss), &terms.approx_kl, &terms.clip_fraction],
-                        0,
-                    )
-                }));
+                minibatches_done += 1;
             }
             epochs_done += 1;
         }
@@ -384,16 +392,21 @@ impl Ppo {
         if parallel {
             tch::set_num_threads(threads_before);
         }
-        let minibatches_done = terms_log.len();
-        // means over the minibatches applied: [policy_loss, value_loss, entropy, approx_kl, clip_fraction]
+        // Stable-Baselines3's aggregation, so that the figures compare with its (and the
+        // thesis's) logs: losses, entropy and clip_fraction averaged over every minibatch
+        // evaluated, approx_kl over those of the last epoch evaluated.
         let means: Vec<f64> = if terms_log.is_empty() {
             vec![f64::NAN; 5]
         } else {
-            Vec::<f64>::try_from(Tensor::stack(&terms_log, 0).to_kind(Kind::Double).mean_dim(0, false, Kind::Double).to_device(Device::Cpu))
-                .expect("five means")
+            let rows: Vec<Tensor> = terms_log.iter().map(|(_, t)| t.shallow_clone()).collect();
+            let all = Tensor::stack(&rows, 0).to_kind(Kind::Double).to_device(Device::Cpu);
+            let mut m = Vec::<f64>::try_from(all.mean_dim(0, false, Kind::Double)).expect("five means");
+            let last_epoch = terms_log.last().expect("non-empty").0;
+            let kl_last: Vec<f64> =
+                terms_log.iter().zip(0..).filter(|((e, _), _)| *e == last_epoch).map(|(_, i)| all.double_value(&[i, 3])).collect();
+            m[3] = kl_last.iter().sum::<f64>() / kl_last.len() as f64;
+            m
         };
-        self.counters.num_updates += 1;
-        self.counters.policy_version += 1;
         let secs = start.elapsed().as_secs_f64();
         UpdateStats {
             policy_loss: means[0],

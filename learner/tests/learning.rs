@@ -123,8 +123,9 @@ fn checkpoint_refuses_another_layout_and_damage() {
     assert!(err.contains("checksum"), "{err}");
 }
 
-/// With a target KL far below what one minibatch step produces, the update stops after the
-/// first minibatch whose approx_kl exceeds 1.5 * target_kl (that minibatch is not applied).
+/// With a target KL far below what one minibatch step produces, the update stops at the first
+/// minibatch whose approx_kl exceeds 1.5 * target_kl, without applying it: the first minibatch
+/// (ratio 1, KL 0) is applied, the second trips the limit.
 #[test]
 fn target_kl_stops_the_update_early() {
     tch::set_num_threads(1);
@@ -134,8 +135,10 @@ fn target_kl_stops_the_update_early() {
     let log = train(&mut ppo, &mut col, 256, env_reward, |_, _| true);
     let s = &log[0].stats;
     assert!(s.stopped_by_target_kl, "{s:?}");
-    assert!(s.minibatches_done < 40, "{s:?}");
-    assert!(s.approx_kl.is_nan() || s.approx_kl <= 1.5e-6, "applied minibatches must be within the KL limit: {s:?}");
+    assert_eq!(s.minibatches_done, 1, "{s:?}");
+    // approx_kl averages the last epoch's evaluated minibatches (SB3's logging): 0 and the
+    // second one's KL, which exceeded 1.5e-6.
+    assert!(s.approx_kl > 0.75e-6, "{s:?}");
 }
 
 #[test]

@@ -75,9 +75,13 @@ fn shaped(v: &[f32], dims: &[i64]) -> Tensor {
 }
 
 fn run_case(name: &str, clip_coef_vf: Option<f64>, max_grad_norm: f64) {
+    run_case_with(name, config(clip_coef_vf, max_grad_norm));
+}
+
+fn run_case_with(name: &str, cfg: PpoConfig) {
     require_python_modules(&["stable_baselines3", "gymnasium", "safetensors"]).unwrap();
     tch::set_num_threads(1);
-    let cfg = config(clip_coef_vf, max_grad_norm);
+    let multi = cfg.num_minibatches > 1 || cfg.update_epochs > 1;
     let mut ppo = Ppo::new(cfg.clone(), OD, AD, 7, 1, tch::Device::Cpu).unwrap();
     let mut buf = fixed_rollout(&ppo, 11);
 
@@ -101,7 +105,18 @@ fn run_case(name: &str, clip_coef_vf: Option<f64>, max_grad_norm: f64) {
         "learning_rate": 1e-3, "gamma": cfg.gamma, "gae_lambda": cfg.gae_lambda, "clip_coef": cfg.clip_coef,
         "clip_coef_vf": cfg.clip_coef_vf, "ent_coef": cfg.ent_coef, "vf_coef": cfg.vf_coef,
         "max_grad_norm": cfg.max_grad_norm, "pi_hidden": cfg.net.pi_hidden, "vf_hidden": cfg.net.vf_hidden,
+        "batch_size": cfg.minibatch_size(), "n_epochs": cfg.update_epochs, "target_kl": cfg.target_kl,
     });
+    if multi {
+        // The permutations our update will draw, in SB3's env-major flat index (e * T + t for
+        // our step-major t * E + e).
+        let mut rng = ppo.rng.clone();
+        let perms: Vec<i64> = (0..cfg.update_epochs)
+            .flat_map(|_| rng.permutation(T * E))
+            .map(|i| (i % E as i64) * T as i64 + i / E as i64)
+            .collect();
+        tensors.insert("permutations".into(), Tensor::from_slice(&perms).view([cfg.update_epochs as i64, (T * E) as i64]));
+    }
     let dir = tempfile::tempdir().unwrap();
     let (inp, outp) = (dir.path().join("in.safetensors"), dir.path().join("out.safetensors"));
     std::fs::write(&inp, encode_tensors(&tensors, HashMap::from([("config".to_string(), py_cfg.to_string())]))).unwrap();
@@ -113,6 +128,22 @@ fn run_case(name: &str, clip_coef_vf: Option<f64>, max_grad_norm: f64) {
     ppo.compute_advantages(&mut buf);
     report.check("gae advantages", &shaped(&buf.advantages, &[t, e]), &sb3["advantages"], TOL);
     report.check("gae returns", &shaped(&buf.returns, &[t, e]), &sb3["returns"], TOL);
+
+    if multi {
+        let mut fresh = Ppo::new(cfg.clone(), OD, AD, 7, 1, tch::Device::Cpu).unwrap();
+        let stats = fresh.update(&buf);
+        println!("{name}: {} minibatches applied, stopped by target_kl: {}", stats.minibatches_done, stats.stopped_by_target_kl);
+        report.check_scalar("update policy_loss (mean over minibatches)", stats.policy_loss, sb3["policy_loss"].double_value(&[0]), TOL);
+        report.check_scalar("update value_loss", stats.value_loss, sb3["value_loss"].double_value(&[0]), TOL);
+        report.check_scalar("update entropy", -stats.entropy, sb3["entropy_loss"].double_value(&[0]), TOL);
+        report.check_scalar("update approx_kl", stats.approx_kl, sb3["approx_kl"].double_value(&[0]), TOL);
+        report.check_scalar("update clip_fraction", stats.clip_fraction, sb3["clip_fraction"].double_value(&[0]), TOL);
+        for (k, v) in fresh.vs.variables() {
+            report.check(&format!("after update {k}"), &v, &sb3[&format!("after/{k}")], TOL);
+        }
+        report.finish(name);
+        return;
+    }
 
     // Loss terms and gradients on the whole rollout as one minibatch.
     let mb = Minibatch {
@@ -158,4 +189,13 @@ fn ppo_matches_sb3_raw_gradients() {
 #[test]
 fn ppo_matches_sb3_with_value_and_gradient_clipping() {
     run_case("PPO vs SB3, clip_range_vf 0.2, max_grad_norm 0.5", Some(0.2), 0.5);
+}
+
+/// A whole multi-epoch update: 4 epochs of 4 minibatches, SB3 fed our minibatch order, with
+/// value and gradient clipping; and the same with a target KL that stops it part-way.
+#[test]
+fn ppo_matches_sb3_over_epochs_and_target_kl() {
+    let cfg = PpoConfig { num_minibatches: 4, update_epochs: 4, ..config(Some(0.2), 0.5) };
+    run_case_with("PPO vs SB3, 4 epochs x 4 minibatches", cfg.clone());
+    run_case_with("PPO vs SB3, 4 epochs x 4 minibatches, target_kl 0.06", PpoConfig { target_kl: Some(0.06), ..cfg });
 }

@@ -43,8 +43,9 @@ model = PPO(
     venv,
     learning_rate=cfg["learning_rate"],
     n_steps=T,
-    batch_size=T * E,
-    n_epochs=1,
+    batch_size=cfg.get("batch_size", T * E),
+    n_epochs=cfg.get("n_epochs", 1),
+    target_kl=cfg.get("target_kl"),
     gamma=cfg["gamma"],
     gae_lambda=cfg["gae_lambda"],
     clip_range=cfg["clip_coef"],
@@ -99,6 +100,11 @@ def capturing_step(*a, **k):
 
 
 policy.optimizer.step = capturing_step
+if "permutations" in t:
+    # The minibatch order pnp drew (mapped to SB3's env-major flattening): RolloutBuffer.get
+    # draws one np.random.permutation per epoch.
+    perms = [p.numpy().astype(np.int64) for p in t["permutations"].long()]
+    np.random.permutation = lambda n: perms.pop(0)
 model.train()
 logged = model.logger.name_to_value
 
@@ -117,6 +123,7 @@ params = dict(policy.named_parameters())
 for k in t:
     if k.startswith("w/"):
         ours = k[2:]
-        out["grad/" + ours] = captured[sb3_name(ours)]
+        if sb3_name(ours) in captured:  # absent when target_kl stopped before any step
+            out["grad/" + ours] = captured[sb3_name(ours)]
         out["after/" + ours] = params[sb3_name(ours)].detach()
 save(outp, {k: v.float() for k, v in out.items()})
