@@ -307,10 +307,10 @@ impl Ppo {
         let b_values = Tensor::from_slice(&buf.values).to_device(self.device);
         let mb_size = cfg.minibatch_size();
 
-        // Per-minibatch terms stay tensors until the end (one device sync per update, not five
-        // per minibatch); only the target-KL check needs approx_kl at once.
         // (epoch, [policy_loss, value_loss, entropy, approx_kl, clip_fraction]) of every minibatch
         // evaluated, the one that tripped target_kl included (as Stable-Baselines3 logs them).
+        // They stay tensors until the end: one device sync per update, not five per minibatch;
+        // only the target-KL check needs approx_kl at once.
         let mut terms_log: Vec<(usize, Tensor)> = Vec::new();
         let mut minibatches_done = 0;
         // Two threads of one libtorch thread each, on CPU with at least two threads allowed.
