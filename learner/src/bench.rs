@@ -151,3 +151,44 @@ pub fn bench_ppo(opts: &BenchOpts) -> anyhow::Result<serde_json::Value> {
     }
     Ok(out)
 }
+
+/// Learning speed on Pendulum: wall-clock seconds until the episodes finished in one rollout
+/// average at least `target` return (checked after each update), ours against
+/// Stable-Baselines3 with the same hyperparameters ([`crate::tasks::pendulum::ppo_config`]) on
+/// gymnasium's Pendulum-v1 with actions rescaled to [-1, 1], in one run (the reference only
+/// with `with_reference`). `sb3_over_ours_time_ratio` is SB3's seconds over ours.
+pub fn pendulum_speed(target: f64, max_steps: u64, threads: i32, seed: u64, with_reference: bool) -> anyhow::Result<serde_json::Value> {
+    use crate::rollout::Collector;
+    use crate::tasks::pendulum::{ppo_config, Pendulum};
+    use crate::train::{env_reward, train};
+    tch::set_num_threads(threads);
+    let cfg = ppo_config();
+    let mut ppo = Ppo::new(cfg.clone(), 3, 1, seed, max_steps, tch::Device::Cpu)?;
+    let mut col = Collector::new(vec![Pendulum::default(); cfg.num_envs], seed + 1);
+    let t0 = Instant::now();
+    let mut reached = None;
+    let mut last = f64::NAN;
+    train(&mut ppo, &mut col, max_steps, env_reward, |p, row| {
+        last = row.mean_episode_return;
+        if row.mean_episode_return >= target {
+            reached = Some((t0.elapsed().as_secs_f64(), p.counters.num_timesteps));
+            return false;
+        }
+        true
+    });
+    let ours = serde_json::json!({
+        "seconds_to_target": reached.map(|r| r.0), "steps_to_target": reached.map(|r| r.1),
+        "last_rollout_mean_return": last, "total_seconds": t0.elapsed().as_secs_f64(),
+    });
+    let mut out = serde_json::json!({"target_return": target, "max_steps": max_steps, "threads": threads, "seed": seed, "ours": ours});
+    if with_reference {
+        crate::parity::require_python_modules(&["stable_baselines3", "gymnasium"])?;
+        let args = serde_json::json!({"target": target, "max_steps": max_steps, "threads": threads, "seed": seed});
+        let s = crate::parity::run_script("pendulum_sb3.py", &[&args.to_string()])?;
+        out["sb3"] = serde_json::from_str(s.lines().last().unwrap_or("null"))?;
+        if let (Some(o), Some(r)) = (out["ours"]["seconds_to_target"].as_f64(), out["sb3"]["seconds_to_target"].as_f64()) {
+            out["sb3_over_ours_time_ratio"] = serde_json::json!(r / o);
+        }
+    }
+    Ok(out)
+}
