@@ -346,7 +346,7 @@ impl Airl {
 /// A learning rate: a constant (`learning_rate = 3e-4`) or linear over training progress
 /// (`learning_rate = { start = 3e-4, end = 0.0 }`, Stable-Baselines3's `linear_schedule`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(untagged, expecting = "a positive number, or a linear schedule `{ start = .., end = .. }`")]
 pub enum LearningRate {
     Constant(f64),
     Linear(LinearRate),
@@ -559,7 +559,7 @@ impl RunSpec {
         let de = toml::Deserializer::parse(s).map_err(|e| SpecError::Parse {
             origin: origin.into(),
             path: "(syntax)".into(),
-            message: e.message().trim().to_string(),
+            message: e.to_string().trim().to_string(),
         })?;
         let spec: RunSpec = serde_path_to_error::deserialize(de)
             .map_err(|e| parse_error(origin, e.path(), e.inner().message().trim().to_string()))?;
