@@ -251,6 +251,17 @@ fn an_interrupted_write_leaves_the_saved_artifacts_intact() {
     store.save(&id, None, "ckpt/ppo-000002.bin", b"committed now").unwrap();
     assert_eq!(store.load(&id, "ckpt/ppo-000002.bin").unwrap(), b"committed now");
     assert_eq!(store.load(&id, "ckpt/ppo-000001.bin").unwrap(), b"the saved checkpoint");
+
+    // 3. Died after the manifest's commit, before the registry heard of it.
+    store.artifacts.write(&id, "ckpt/ppo-000003.bin", b"third").unwrap();
+    let err = store.load(&id, "ckpt/ppo-000003.bin").unwrap_err();
+    assert!(matches!(err, StoreError::Unrecorded { .. }) && err.to_string().contains("ppo-000003.bin"), "{err}");
+    assert!(store.save(&id, None, "ckpt/ppo-000003.bin", b"other bytes").is_err(), "a committed name keeps its bytes");
+    store.save(&id, None, "ckpt/ppo-000003.bin", b"third").unwrap();
+    assert_eq!(store.load(&id, "ckpt/ppo-000003.bin").unwrap(), b"third");
+    let manifest = store.artifacts.manifest(&id).unwrap();
+    assert_eq!(manifest.latest("ckpt/ppo-").unwrap().name, "ckpt/ppo-000003.bin");
+    assert!(manifest.latest("airl-pick/").is_none());
 }
 
 const CHILD_ROOT: &str = "PNP_REGISTRY_TEST_CHILD_ROOT";

@@ -75,6 +75,13 @@ impl Manifest {
         })
     }
 
+    /// The last entry, by name, of those starting with `prefix`: with zero-padded step
+    /// numbers in the names (`airl-pick/ppo-000123.pt`), the newest checkpoint.
+    pub fn latest(&self, prefix: &str) -> Option<ArtifactEntry> {
+        let (name, _) = self.artifacts.range(prefix.to_string()..).take_while(|(n, _)| n.starts_with(prefix)).last()?;
+        self.get(name)
+    }
+
     pub fn len(&self) -> usize {
         self.artifacts.len()
     }
