@@ -21,8 +21,8 @@ fn layout() -> ObsLayout {
 /// (61,440 generator steps, PPO on f, 16 discriminator updates per round) give a generator
 /// whose deterministic success rate is at least 0.9 (200 held-out episodes), and a state-only
 /// g(s) whose Pearson correlation with the true reward (minus the distance) on 1,000 held-out
-/// uniformly drawn states is at least 0.9. Measured: success 1.0 and r 0.946 to 0.983 for seeds
-/// 1 to 4.
+/// uniformly drawn states is at least 0.9. Measured (seeds 1 to 4 of the `reach_airl` example,
+/// seed 1 being this test): success 1.0, 1.0, 0.93, 1.0; r 0.955, 0.975, 0.978, 0.952.
 #[test]
 fn airl_recovers_reach_reward_and_policy() {
     tch::set_num_threads(1);

@@ -23,7 +23,7 @@ fn weights(ppo: &Ppo) -> Vec<(String, Vec<f32>)> {
 
 /// Stated: PPO reaches a success rate of at least 0.95 (final distance under 5 cm, 200
 /// deterministic episodes on held-out resets) within 40,960 environment steps (20 updates of
-/// 8 envs x 256 steps). Measured: 1.0 for seeds 1, 2, 3.
+/// 8 envs x 256 steps). Measured: 0.995, 1.0, 1.0 for seeds 1, 2, 3.
 #[test]
 fn ppo_solves_reach_within_40960_steps() {
     tch::set_num_threads(1);
