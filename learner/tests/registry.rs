@@ -107,8 +107,16 @@ fn invalid_transitions_are_refused() {
     }
     assert!(matches!(reg.claim_run(&id, "me"), Err(RegistryError::RunTransition { .. })));
 
+    // A run fed by another needs that run's previous phase completed.
+    let err = reg.create_run(&tail_spec("orphan", &[Phase::Eval], "000099-none")).unwrap_err();
+    assert!(err.to_string().contains("`from_run`") && err.to_string().contains("000099-none"), "{err}");
+    let half = reg.create_run(&RunSpec { phases: vec![Phase::Demos, Phase::AirlPick], ..spec("half") }).unwrap().id;
+    let err = reg.create_run(&tail_spec("early", &[Phase::AirlPlace], &half)).unwrap_err();
+    assert!(err.to_string().contains("`from_run`") && err.to_string().contains("`airl-pick` is pending"), "{err}");
     // A failure keeps its error; a phase outside the run's phases is named.
     let tail = reg.create_run(&tail_spec("tail", &[Phase::Stage2, Phase::Eval], &id)).unwrap().id;
+    assert_eq!(reg.phase_source(&tail, Phase::Demos).unwrap().id, id);
+    assert_eq!(reg.phase_source(&tail, Phase::Stage2).unwrap().id, tail);
     reg.claim_run(&tail, "me").unwrap();
     let err = reg.start_phase(&tail, Phase::Demos).unwrap_err();
     assert!(matches!(err, RegistryError::PhaseNotInRun { .. }) && err.to_string().contains("stage2, eval"), "{err}");

@@ -220,6 +220,21 @@ impl Registry {
     /// validated first and stored as JSON.
     pub fn create_run(&self, spec: &RunSpec) -> Result<RunRecord> {
         spec.validate().map_err(|e| RegistryError::InvalidSpec { name: spec.name.clone(), message: e.message })?;
+        if let (Some(from), Some(&first)) = (&spec.from_run, spec.phases.first()) {
+            // The phase before the first must be done where `from_run` points.
+            let before = Phase::ALL[first.index() - 1];
+            let source = self.phase_source(from, before).map_err(|e| RegistryError::InvalidSpec {
+                name: spec.name.clone(),
+                message: format!("`from_run` = `{from}` cannot feed `{first}`: {e}"),
+            })?;
+            let status = self.phase(&source.id, before)?.status;
+            if status != PhaseStatus::Completed {
+                return Err(RegistryError::InvalidSpec {
+                    name: spec.name.clone(),
+                    message: format!("`from_run` = `{from}` cannot feed `{first}`: its phase `{before}` is {status}, not completed"),
+                });
+            }
+        }
         let now = now_unix_ms();
         let tx = self.immediate()?;
         let id = {
@@ -288,6 +303,27 @@ impl Registry {
     /// One run by id.
     pub fn run(&self, id: &str) -> Result<RunRecord> {
         self.query_runs("WHERE id = ?1", [id])?.pop().ok_or_else(|| RegistryError::UnknownRun(id.into()))
+    }
+
+    /// The run that holds `phase` for run `id`: `id` itself when its spec includes the phase,
+    /// else the nearest run up its `from_run` chain that does. Where a phase's artifacts are.
+    pub fn phase_source(&self, id: &str, phase: Phase) -> Result<RunRecord> {
+        let mut run = self.run(id)?;
+        let mut seen = vec![run.id.clone()];
+        loop {
+            if run.spec.runs(phase) {
+                return Ok(run);
+            }
+            let Some(from) = run.spec.from_run.clone() else {
+                let phases: Vec<&str> = run.spec.phases.iter().map(|p| p.as_str()).collect();
+                return Err(RegistryError::PhaseNotInRun { run_id: run.id.clone(), phase, phases: phases.join(", ") });
+            };
+            if seen.contains(&from) {
+                return Err(RegistryError::Corrupt { path: self.path.clone(), run_id: from, message: "`from_run` chain loops".into() });
+            }
+            seen.push(from.clone());
+            run = self.run(&from)?;
+        }
     }
 
     /// Every run, oldest first.
