@@ -671,6 +671,22 @@ impl RunSpec {
             }
             _ => {}
         }
+        let seeds = &self.seeds;
+        let given = [
+            ("base", Some(seeds.base)),
+            ("demos", seeds.demos),
+            ("airl-pick", seeds.airl_pick),
+            ("airl-place", seeds.airl_place),
+            ("stage2", seeds.stage2),
+            ("eval", seeds.eval),
+        ];
+        for (key, seed) in given {
+            if let Some(v) = seed
+                && v > i64::MAX as u64
+            {
+                return invalid(&format!("seeds.{key}"), format!("`seeds.{key}` must be at most 2^63 - 1 (TOML integers are signed), got {v}"));
+            }
+        }
         for phase in Phase::ALL {
             let s = self.scenario.of(phase);
             if !(SCENARIO_PRESETS.contains(&s) || (s.ends_with(".toml") && s.len() > 5)) {
@@ -1012,6 +1028,9 @@ mod tests {
             ("[scenario]\nstage2 = \"muddy\"", &["scenario.stage2"]),
             ("[cluster]\nactors = 0", &["cluster.actors"]),
         ];
+        let json = r#"{"name": "x", "seeds": {"base": 18446744073709551615}}"#;
+        let err = RunSpec::from_json_str(json, "<json>").unwrap_err();
+        assert_names(&err, &["seeds.base"]);
         for (body, keys) in cases {
             let err = spec_err(&format!("name = \"x\"\n{body}"));
             assert!(matches!(err, SpecError::Invalid { .. }), "{body}: {err}");
