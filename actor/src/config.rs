@@ -128,8 +128,10 @@ pub struct PalletConfig {
     pub band_thickness_m: f64,
     /// Clearance per side between the band and the nest it enters.
     pub band_clearance_m: f64,
-    /// Extra inset of the band's lower edge (a draft that guides the band into the nest).
+    /// Extra inset of the band's lower edge: a lead-in chamfer that guides the band into the
+    /// nest, over the band's lowest `band_taper_height_m`; above it the band is straight.
     pub band_taper_m: f64,
+    pub band_taper_height_m: f64,
     pub boss_diameter_m: f64,
     pub boss_height_m: f64,
     pub mass_kg: f64,
@@ -147,8 +149,9 @@ impl Default for PalletConfig {
             base_plate_thickness_m: 0.015,
             band_height_m: 0.025,
             band_thickness_m: 0.015,
-            band_clearance_m: 0.0015,
+            band_clearance_m: 0.001,
             band_taper_m: 0.008,
+            band_taper_height_m: 0.010,
             boss_diameter_m: 0.050,
             boss_height_m: 0.065,
             mass_kg: 5.0,
@@ -187,6 +190,9 @@ pub struct GripperConfig {
     pub grip_height_tolerance_m: f64,
     /// A closing that has not engaged after this long has failed.
     pub close_timeout_s: f64,
+    /// Pad friction (hard pads on a plastic boss). Above tan(30 deg) = 0.58 (after rapier's
+    /// averaging with the pallet's) two pads meeting an off-centre boss together wedge it instead
+    /// of sliding it to the axis.
     pub friction: f64,
 }
 
@@ -197,14 +203,14 @@ impl Default for GripperConfig {
             stroke_m: 0.0254,
             grip_force_n: 500.0,
             finger_speed_m_s: 0.1,
-            finger_mass_kg: 0.2,
+            finger_mass_kg: 1.5,
             pad_top_below_flange_m: 0.11,
             pad_bottom_below_flange_m: 0.15,
             pad_width_m: 0.024,
             pad_thickness_m: 0.012,
             grip_height_tolerance_m: 0.006,
             close_timeout_s: 0.6,
-            friction: 0.8,
+            friction: 0.3,
         }
     }
 }
@@ -382,6 +388,10 @@ pub struct SolverConfig {
     pub contact_damping_ratio: f64,
     /// Let bodies at rest sleep (large speed-up; off only for debugging).
     pub allow_sleep: bool,
+    /// Reuse a pair's contacts while the bodies barely moved (rapier's default). Off: at this
+    /// scene's millimetre scale the 5 cm reuse distance let a falling pallet pass 5 mm into the
+    /// walls it landed on, because the base plate's contact with them was never generated.
+    pub contact_recycling: bool,
     /// How long a pallet must be at rest before it sleeps (rapier's default is 2 s; the stacks
     /// start at rest, so a short spell lets them sleep almost at once).
     pub time_until_sleep_s: f64,
@@ -396,6 +406,7 @@ impl Default for SolverConfig {
             contact_natural_frequency_hz: 120.0,
             contact_damping_ratio: 5.0,
             allow_sleep: true,
+            contact_recycling: false,
             time_until_sleep_s: 0.5,
         }
     }

@@ -88,7 +88,6 @@ fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
 }
 
 #[test]
-#[ignore = "known failure, issue 2 left open: the finger motors stall against a boss instead of sliding it (docs/workcell.md, 'Known problems')"]
 fn the_gripper_centres_an_off_centre_boss_within_capture_and_fails_outside() {
     // A free pallet on the floor of the pick stand's bottom layer: the gripper closes at the
     // grip height with the boss offset by d along x.
@@ -128,7 +127,6 @@ fn the_gripper_centres_an_off_centre_boss_within_capture_and_fails_outside() {
 }
 
 #[test]
-#[ignore = "known failure, issue 2 left open: a released pallet can come to rest off its seat (docs/workcell.md, 'Known problems')"]
 fn nesting_spheres_change_the_seat() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();
     let seat_of = |spheres: Vec<pallet::NestSphere>| {
@@ -143,7 +141,12 @@ fn nesting_spheres_change_the_seat() {
             cell.command(Vector3::new(t.x, t.y, t.z + 0.02), 0.0, true);
             cell.step(10);
         }
-        for _ in 0..36 {
+        // Release as the expert does: open, dwell in place until the fingers clear, then leave.
+        for _ in 0..24 {
+            cell.command(Vector3::new(t.x, t.y, t.z + 0.02), 0.0, false);
+            cell.step(10);
+        }
+        for _ in 0..24 {
             cell.command(Vector3::new(t.x, t.y, t.z + 0.10), 0.0, false);
             cell.step(10);
         }

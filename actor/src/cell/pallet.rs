@@ -23,15 +23,18 @@ pub fn pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
     let h = p.band_height_m;
     let (fx, fy) = (p.footprint_m[0] / 2.0, p.footprint_m[1] / 2.0);
     let (bx, by) = band_half_extents(p);
-    let (t, tp) = (p.band_thickness_m, p.band_taper_m);
+    let (t, tp, th) = (p.band_thickness_m, p.band_taper_m, p.band_taper_height_m.clamp(1e-4, p.band_height_m));
     let v = |x: f64, y: f64, z: f64| Vector::new(x as Real, y as Real, z as Real);
     let mut parts: Vec<(Pose, SharedShape)> = Vec::with_capacity(10);
 
-    // The band: four walls with a sloped outer face (the draft) and a vertical inner face.
+    // The band: four walls with a lead-in chamfer at the bottom of the outer face, straight above
+    // it, and a vertical inner face.
     for sx in [-1.0, 1.0] {
         let pts = [
             v(sx * bx, -by, h),
             v(sx * bx, by, h),
+            v(sx * bx, -by, th),
+            v(sx * bx, by, th),
             v(sx * (bx - tp), -(by - tp), 0.0),
             v(sx * (bx - tp), by - tp, 0.0),
             v(sx * (bx - t), -(by - t), h),
@@ -45,6 +48,8 @@ pub fn pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
         let pts = [
             v(-bx, sy * by, h),
             v(bx, sy * by, h),
+            v(-bx, sy * by, th),
+            v(bx, sy * by, th),
             v(-(bx - tp), sy * (by - tp), 0.0),
             v(bx - tp, sy * (by - tp), 0.0),
             v(-(bx - t), sy * (by - t), h),
@@ -94,6 +99,12 @@ pub fn band_half_extents(p: &PalletConfig) -> (f64, f64) {
     (inner(p.footprint_m[0]) - p.band_clearance_m, inner(p.footprint_m[1]) - p.band_clearance_m)
 }
 
+/// How far the band's outer face is set in at height `z` above the underside (the chamfer).
+pub fn band_inset_m(p: &PalletConfig, z: f64) -> f64 {
+    let th = p.band_taper_height_m.clamp(1e-4, p.band_height_m);
+    p.band_taper_m * (1.0 - z / th).max(0.0)
+}
+
 /// Height of the boss's top above the underside.
 pub fn boss_top_m(p: &PalletConfig) -> f64 {
     p.band_height_m + p.base_plate_thickness_m + p.boss_height_m
@@ -115,7 +126,7 @@ pub fn sample_nest_spheres(p: &PalletConfig, w: &WearConfig, rng: &mut impl Rng)
             let protrusion = uniform(rng, w.sphere_protrusion_m[0], w.sphere_protrusion_m[1]);
             let z = if h > 2.0 * m { uniform(rng, m, h - m) } else { h / 2.0 };
             // Outer face at height z, between the tapered bottom and the top.
-            let inset = p.band_taper_m * (1.0 - z / h);
+            let inset = band_inset_m(p, z);
             let half_len = if wall < 2 { by } else { bx } - inset;
             let s = uniform(rng, -(half_len - m).max(0.0), (half_len - m).max(0.0));
             let face = if wall < 2 { bx } else { by } - inset;
@@ -143,7 +154,7 @@ mod tests {
         for s in &spheres {
             let [x, y, z] = s.centre;
             assert!(z >= w.sphere_edge_margin_m - 1e-12 && z <= p.band_height_m - w.sphere_edge_margin_m + 1e-12);
-            let inset = p.band_taper_m * (1.0 - z / p.band_height_m);
+            let inset = band_inset_m(&p, z);
             // Outermost point of the sphere past the face, along the face's normal.
             let out = (x.abs() + s.radius_m - (bx - inset)).max(y.abs() + s.radius_m - (by - inset));
             assert!(out >= -1e-12 && out <= w.sphere_protrusion_m[1] + 1e-12, "protrusion {out}");

@@ -93,6 +93,10 @@ pub struct Workcell {
     physics_steps: u64,
     /// A release commanded since the last step, reported by the next one.
     pending_release: bool,
+    /// The common stroke the three fingers are driven to (the centric mechanism couples them):
+    /// it ramps at the finger speed toward closed or open.
+    finger_target_m: f64,
+    fingers_closing: bool,
     /// The colliders whose contacts matter (robot, gripper, active pallet), listed at reset so
     /// the per-step accounting does not scan the whole world.
     watched: Vec<(ColliderHandle, Part)>,
@@ -117,6 +121,18 @@ pub fn from_pose(p: &Pose) -> Isometry3<f64> {
         UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.w as f64, r.x as f64, r.y as f64, r.z as f64)),
     )
 }
+
+/// The finger motors are force-based position servos toward the common stroke, stiff enough
+/// that a finger held back by a few millimetres pushes with the full grip force (the motor's
+/// force limit bounds it). So the finger that meets an off-centre boss first pushes it toward
+/// the axis while the others keep pace, as the coupled mechanism of a centric gripper does. (An
+/// acceleration-based motor on a 0.2 kg finger pushes with a few newtons and cannot slide a
+/// pallet.)
+const FINGER_STIFFNESS_N_M: Real = 2.0e5;
+const FINGER_DAMPING_N_S_M: Real = 2.0e3;
+/// A finger this far behind the common stroke is pressing on something (about 400 N with the
+/// servo stiffness above).
+const PRESS_LAG_M: f64 = 0.002;
 
 fn v(x: f64, y: f64, z: f64) -> Vector {
     Vector::new(x as Real, y as Real, z as Real)
@@ -155,6 +171,8 @@ impl Workcell {
             physics_steps: 0,
             pending_release: false,
             watched: Vec::new(),
+            finger_target_m: 0.0,
+            fingers_closing: false,
         };
         let home = cell.cfg.layout.home_m;
         let first = layout::visiting_order(&cell.cfg.layout)[0];
@@ -194,6 +212,7 @@ impl Workcell {
         ip.normalized_prediction_distance = cfg.solver.prediction_distance_m as Real;
         ip.contact_softness.natural_frequency = cfg.solver.contact_natural_frequency_hz as Real;
         ip.contact_softness.damping_ratio = cfg.solver.contact_damping_ratio as Real;
+        ip.contact_recycling = cfg.solver.contact_recycling;
         world.gravity = v(0.0, 0.0, -9.81);
 
         // Floor and stands.
@@ -220,6 +239,27 @@ impl Workcell {
             stand_colliders[side as usize] = fixed(&mut world, v(c.x, c.y, top / 2.0), half, Part::Stand(side));
         }
 
+        // Where the flange starts, and (for a place-phase start) where the held pallet hangs: the
+        // active pallet is created there, not moved there after the fact.
+        let arm = self.drive.arm().clone();
+        let (flange0, phi0, holding) = match spec.start {
+            StartState::Free { flange, phi } => (flange, phi, false),
+            StartState::Holding { flange, phi } => (flange, phi, true),
+        };
+        let flange_pos = Vector3::from(flange0);
+        let q0 = arm
+            .ik(&tool_down_pose(flange_pos, phi0), &arm.home_q(), &Default::default())
+            .map_err(|e| crate::CellError::Unreachable(format!("start flange {flange0:?}: {e}")))?
+            .q;
+        let flange_iso = arm.fk(&q0);
+        let (_, ac, ar) = layout::slot_indices(spec.active);
+        let [gdx, gdy, gyaw] = spec.column_offsets[(ac + 2 * ar) as usize];
+        let grip_offset = if holding { Vector3::new(gdx, gdy, 0.0) } else { Vector3::zeros() };
+        let held_pose = Isometry3::new(
+            flange_iso.translation.vector - Vector3::z() * cfg.pallet.grip_height_above_bottom_m + grip_offset,
+            Vector3::z() * gyaw,
+        );
+
         // Pallets: on the place stack those visited before the active one, the rest on the pick
         // stack with their column's pose noise.
         let placed = layout::pallets_already_placed(&cfg.layout, spec.active);
@@ -227,7 +267,9 @@ impl Workcell {
         self.pallet_colliders.clear();
         self.start_poses.clear();
         for i in 0..n {
-            let pose = if placed[i as usize] {
+            let pose = if holding && i == spec.active {
+                held_pose
+            } else if placed[i as usize] {
                 Isometry3::translation(0.0, 0.0, 0.0) * Translation3::from(layout::place_seat(&cfg.layout, i))
             } else {
                 let (_, c, r) = layout::slot_indices(i);
@@ -289,7 +331,6 @@ impl Workcell {
         };
 
         // The robot: pedestal, kinematic links, palm and fingers.
-        let arm = self.drive.arm().clone();
         let (ped_h, ped_r) = arm.pedestal_height_radius_m();
         let ped_body = world.insert_body(RigidBodyBuilder::fixed().translation(v(0.0, 0.0, ped_h / 2.0)));
         world.insert_collider(
@@ -307,15 +348,6 @@ impl Workcell {
                 Some(ped_body),
             );
         }
-        let (flange0, phi0, holding) = match spec.start {
-            StartState::Free { flange, phi } => (flange, phi, false),
-            StartState::Holding { flange, phi } => (flange, phi, true),
-        };
-        let flange_pos = Vector3::from(flange0);
-        let q0 = arm
-            .ik(&tool_down_pose(flange_pos, phi0), &arm.home_q(), &Default::default())
-            .map_err(|e| crate::CellError::Unreachable(format!("start flange {flange0:?}: {e}")))?
-            .q;
         self.drive.reset(q0);
         let frames = arm.joint_frames(&q0);
         self.links.clear();
@@ -333,7 +365,6 @@ impl Workcell {
         }
 
         let g = &cfg.gripper;
-        let flange_iso = arm.fk(&q0);
         self.palm = world.insert_body(RigidBodyBuilder::kinematic_position_based().pose(to_pose(&flange_iso)));
         // Palm body: a cylinder from the flange down to just above the pads. The flange's z axis
         // points out of the tool (down); parry cylinders stand on y.
@@ -347,12 +378,8 @@ impl Workcell {
             Some(self.palm),
         );
         let boss_r = cfg.pallet.boss_diameter_m / 2.0;
-        let grip_offset = if holding {
-            let [dx, dy, _] = spec.column_offsets[(c + 2 * r) as usize];
-            Vector3::new(dx, dy, 0.0)
-        } else {
-            Vector3::zeros()
-        };
+        // A place-phase start holds the pallet with the pads just on the boss.
+        let held_stroke = (0..3).map(|i| gripper::stroke_touching(g, i, palm_frame_offset(&flange_iso, grip_offset), boss_r)).fold(0.0, f64::max);
         self.fingers.clear();
         let pad_z = gripper::pad_centre_below_flange_m(g);
         let pad_half_h = (g.pad_bottom_below_flange_m - g.pad_top_below_flange_m) / 2.0;
@@ -375,14 +402,21 @@ impl Workcell {
                     .user_data(Part::Finger(i as u8).encode()),
                 Some(body),
             );
-            let joint = PrismaticJointBuilder::new(v(-1.0, 0.0, 0.0))
-                .local_anchor1(v(anchor.x, anchor.y, anchor.z))
-                .local_axis1(v(-u.x, -u.y, 0.0))
-                .local_anchor2(Vector::ZERO)
-                .local_axis2(v(-1.0, 0.0, 0.0))
-                .limits([0.0, g.stroke_m as Real])
-                .motor_velocity(if holding { g.finger_speed_m_s as Real } else { -(g.finger_speed_m_s as Real) }, 100.0)
-                .motor_max_force(g.grip_force_n as Real)
+            // The slide's frames are given whole (a prismatic builder completes the frames from
+            // the axes alone, which can disagree with the finger's orientation by a half turn
+            // about the axis; the solver then flips the finger in one step, through the boss).
+            // Frame 1 sits at the open position with x pointing inward, so a positive coordinate
+            // is the closing stroke; frame 2 makes the finger's rest orientation its yaw.
+            let half_turn = Rotation::from_rotation_z(std::f32::consts::PI);
+            let frame1 = Pose::from_parts(v(anchor.x, anchor.y, anchor.z), Rotation::from_rotation_z(yaw as Real) * half_turn);
+            let frame2 = Pose::from_parts(Vector::ZERO, half_turn);
+            let joint = GenericJointBuilder::new(JointAxesMask::LOCKED_PRISMATIC_AXES)
+                .local_frame1(frame1)
+                .local_frame2(frame2)
+                .limits(JointAxis::LinX, [0.0, g.stroke_m as Real])
+                .motor_model(JointAxis::LinX, MotorModel::ForceBased)
+                .motor_position(JointAxis::LinX, if holding { held_stroke as Real } else { 0.0 }, FINGER_STIFFNESS_N_M, FINGER_DAMPING_N_S_M)
+                .motor_max_force(JointAxis::LinX, g.grip_force_n as Real)
                 .contacts_enabled(false);
             let joint = world.insert_impulse_joint(self.palm, body, joint);
             self.fingers.push(Finger { body, collider, joint });
@@ -390,13 +424,12 @@ impl Workcell {
 
         self.grip_joint = None;
         self.grip = GripState::Open;
+        self.fingers_closing = holding;
+        self.finger_target_m = if holding { held_stroke } else { 0.0 };
         if holding {
-            // Hang the active pallet from the palm, offset as the blind grip left it.
-            let bottom = flange_iso.translation.vector - Vector3::z() * cfg.pallet.grip_height_above_bottom_m + grip_offset;
-            let yaw = spec.column_offsets[(c + 2 * r) as usize][2];
-            let pose = Isometry3::new(bottom, Vector3::z() * yaw);
-            let body = &mut world.bodies[active_body];
-            body.set_position(to_pose(&pose), true);
+            // The held pallet hangs from the palm, offset as the blind grip left it; its start pose
+            // for the displacement check is its pick seat.
+            let pose = held_pose;
             self.start_poses[spec.active as usize] = Isometry3::new(layout::pick_seat(&cfg.layout, spec.active), Vector3::zeros());
             let rel = flange_iso.inverse() * pose;
             let joint = FixedJointBuilder::new().local_frame1(to_pose(&rel)).local_frame2(Pose::IDENTITY).contacts_enabled(false);
@@ -444,11 +477,28 @@ impl Workcell {
     }
 
     fn drive_fingers(&mut self, close: bool) {
+        self.fingers_closing = close;
+    }
+
+    /// Ramps the common finger stroke and hands it to the three servos.
+    fn advance_fingers(&mut self, dt: f64) {
         let g = &self.cfg.gripper;
-        let speed = if close { g.finger_speed_m_s } else { -g.finger_speed_m_s } as Real;
+        // Once the grip has engaged the joint holds the pallet: the stroke stays where it was, so
+        // the pads keep pressing with the force they had, and nothing fights the joint.
+        let goal = match (self.grip, self.fingers_closing) {
+            (GripState::Holding, _) => self.finger_target_m,
+            (_, true) => g.stroke_m,
+            (_, false) => 0.0,
+        };
+        let step = g.finger_speed_m_s * dt;
+        let next = if goal > self.finger_target_m { (self.finger_target_m + step).min(goal) } else { (self.finger_target_m - step).max(goal) };
+        if next == self.finger_target_m {
+            return;
+        }
+        self.finger_target_m = next;
         for f in &self.fingers {
-            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
-                j.data.set_motor_velocity(JointAxis::LinX, speed, 100.0);
+            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, false) {
+                j.data.set_motor_position(JointAxis::LinX, next as Real, FINGER_STIFFNESS_N_M, FINGER_DAMPING_N_S_M);
             }
         }
     }
@@ -469,6 +519,7 @@ impl Workcell {
             }
             let flange = self.drive.arm().fk(&q);
             self.world.bodies[self.palm].set_next_kinematic_position(to_pose(&flange));
+            self.advance_fingers(dt);
             self.world.step();
             self.time_s += dt;
             self.physics_steps += 1;
@@ -531,7 +582,10 @@ impl Workcell {
         let pallet = self.pallet_pose(self.active);
         let height_error = flange.translation.z - (pallet.translation.z + self.cfg.pallet.grip_height_above_bottom_m);
         let at_height = height_error.abs() <= g.grip_height_tolerance_m;
-        if touching == 3 && at_height {
+        // Engaged once all three pads press on the boss: touching, and held back from the common
+        // stroke (so the boss has been pushed as far toward the axis as it would go).
+        let pressing = touching == 3 && self.fingers.iter().all(|f| self.finger_target_m - self.finger_stroke(f) > PRESS_LAG_M);
+        if pressing && at_height {
             let rel = flange.inverse() * pallet;
             let joint = FixedJointBuilder::new().local_frame1(to_pose(&rel)).local_frame2(Pose::IDENTITY).contacts_enabled(false);
             let body = self.pallets[self.active as usize];
@@ -542,7 +596,7 @@ impl Workcell {
         }
         let fully_closed = self.fingers.iter().all(|f| self.finger_stroke(f) >= g.stroke_m - 5e-4);
         let timed_out = self.time_s - since_s >= g.close_timeout_s;
-        if fully_closed || timed_out || (touching == 3 && !at_height) {
+        if fully_closed || timed_out || (pressing && !at_height) {
             self.grip = GripState::Failed;
             out.grip_failed = true;
         }
@@ -645,6 +699,19 @@ impl Workcell {
         [0, 1, 2].map(|i| {
             let p = from_pose(self.world.bodies[self.fingers[i].body].position()).translation.vector;
             [p.x, p.y, p.z]
+        })
+    }
+}
+
+impl Workcell {
+    /// Each finger's pose in the palm frame (diagnostics): translation and roll/pitch/yaw.
+    pub fn finger_local_poses(&self) -> [[f64; 6]; 3] {
+        let palm = from_pose(self.world.bodies[self.palm].position());
+        [0, 1, 2].map(|i| {
+            let rel = palm.inverse() * from_pose(self.world.bodies[self.fingers[i].body].position());
+            let (r, p, y) = rel.rotation.euler_angles();
+            let t = rel.translation.vector;
+            [t.x, t.y, t.z, r.to_degrees(), p.to_degrees(), y.to_degrees()]
         })
     }
 }
