@@ -388,10 +388,12 @@ pub struct SolverConfig {
     pub contact_damping_ratio: f64,
     /// Let bodies at rest sleep (large speed-up; off only for debugging).
     pub allow_sleep: bool,
-    /// Reuse a pair's contacts while the bodies barely moved (rapier's default). Off: at this
-    /// scene's millimetre scale the 5 cm reuse distance let a falling pallet pass 5 mm into the
-    /// walls it landed on, because the base plate's contact with them was never generated.
+    /// Reuse a pair's contacts while the bodies moved less than `contact_recycle_distance_m`
+    /// since the pair's last full update. rapier's default distance (5 cm) is far too coarse for
+    /// this scene: a pallet falling onto a stack passed 5 mm into the walls it landed on, because
+    /// its base plate's contact with them was never generated.
     pub contact_recycling: bool,
+    pub contact_recycle_distance_m: f64,
     /// How long a pallet must be at rest before it sleeps (rapier's default is 2 s; the stacks
     /// start at rest, so a short spell lets them sleep almost at once).
     pub time_until_sleep_s: f64,
@@ -406,7 +408,8 @@ impl Default for SolverConfig {
             contact_natural_frequency_hz: 120.0,
             contact_damping_ratio: 5.0,
             allow_sleep: true,
-            contact_recycling: false,
+            contact_recycling: true,
+            contact_recycle_distance_m: 0.0002,
             time_until_sleep_s: 0.5,
         }
     }

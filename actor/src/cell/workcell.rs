@@ -213,6 +213,7 @@ impl Workcell {
         ip.contact_softness.natural_frequency = cfg.solver.contact_natural_frequency_hz as Real;
         ip.contact_softness.damping_ratio = cfg.solver.contact_damping_ratio as Real;
         ip.contact_recycling = cfg.solver.contact_recycling;
+        ip.normalized_contact_recycle_distance = cfg.solver.contact_recycle_distance_m as Real;
         world.gravity = v(0.0, 0.0, -9.81);
 
         // Floor and stands.
