@@ -347,17 +347,23 @@ pub fn check_frame(bytes: &[u8], expect: &ChunkExpect) -> Result<ChunkHeader, Ch
     Ok(h)
 }
 
-/// Copies `n` little-endian f32 from `src` into `dst`, refusing NaN and infinities.
+/// Copies little-endian f32 from `src` into `dst`, refusing NaN and infinities.
 fn read_f32s(field: &'static str, src: &[u8], dst: &mut Vec<f32>) -> Result<(), ChunkError> {
+    let n = src.len() / 4;
     dst.clear();
-    dst.reserve_exact(src.len() / 4);
-    // One pass: copy and OR together a "non-finite seen" bit (branch-free, so it vectorizes).
-    let mut bad = 0u32;
-    dst.extend(src.chunks_exact(4).map(|c| {
-        let bits = u32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        bad |= ((bits & 0x7f80_0000) == 0x7f80_0000) as u32;
-        f32::from_bits(bits)
-    }));
+    if cfg!(target_endian = "little") {
+        dst.reserve_exact(n);
+        // SAFETY: `dst` has room for `n` f32 (reserved), every bit pattern is a valid f32, and on
+        // little-endian the wire bytes are the in-memory bytes: a plain memcpy.
+        unsafe {
+            std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr() as *mut u8, n * 4);
+            dst.set_len(n);
+        }
+    } else {
+        dst.extend(src.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+    }
+    // Branch-free "any exponent all ones" reduction: vectorizes; the index is searched only on failure.
+    let bad = dst.iter().fold(0u32, |acc, v| acc | ((v.to_bits() & 0x7f80_0000) == 0x7f80_0000) as u32);
     if bad != 0 {
         let index = dst.iter().position(|v| !v.is_finite()).unwrap_or(0);
         return Err(ChunkError::NonFinite { field, index, value: dst[index] });

@@ -90,15 +90,19 @@ fn run<T: Transport>(mut t: T, opts: &BenchTransportOpts) -> anyhow::Result<serd
     let (t_steps, od, ad, lat_n) = (opts.t_steps, opts.obs_dim, opts.act_dim, opts.latency_samples);
     let send_ns = Arc::new((0..lat_n).map(|_| std::sync::atomic::AtomicU64::new(0)).collect::<Vec<_>>());
     let send_ns2 = Arc::clone(&send_ns);
-    let sender = std::thread::spawn(move || -> anyhow::Result<Box<dyn ActorEnd>> {
+    let sender = std::thread::spawn(move || -> anyhow::Result<(Box<dyn ActorEnd>, f64)> {
         let mut actor: Box<dyn ActorEnd> = Box::new(actor);
         let meta = pnp_proto::ChunkMeta { layout_hash: spec.layout_hash, policy_version: 1, ..Default::default() };
         let mut chunks: Vec<RolloutChunk> = (0..4).map(|k| RolloutChunk::synthetic(meta, t_steps, od, ad, k)).collect();
+        let mut busy = Duration::ZERO;
         for i in 0..total {
             let c = &mut chunks[i % 4];
             c.meta.sequence = i as u64;
+            let t0 = Instant::now();
             actor.publish_chunk(c)?;
+            busy += t0.elapsed();
         }
+        let sender_us = busy.as_secs_f64() * 1e6 / total as f64;
         // Latency: one chunk in flight at a time.
         go_rx.recv()?;
         for i in 0..lat_n {
@@ -108,7 +112,7 @@ fn run<T: Transport>(mut t: T, opts: &BenchTransportOpts) -> anyhow::Result<serd
             actor.publish_chunk(c)?;
             lat_rx.recv()?;
         }
-        Ok(actor)
+        Ok((actor, sender_us))
     });
 
     let mut checksum = 0f64;
@@ -117,11 +121,15 @@ fn run<T: Transport>(mut t: T, opts: &BenchTransportOpts) -> anyhow::Result<serd
         checksum += c.rewards[0] as f64;
     }
     let start = Instant::now();
+    let mut recv_busy = Duration::ZERO;
     for _ in 0..opts.throughput_chunks {
+        let t0 = Instant::now();
         let c = learner.recv_chunk(timeout)?.context("chunk did not arrive")?;
+        recv_busy += t0.elapsed();
         checksum += c.rewards[c.rewards.len() - 1] as f64 + c.obs[c.obs.len() - 1] as f64;
     }
     let secs = start.elapsed().as_secs_f64();
+    let receiver_us = recv_busy.as_secs_f64() * 1e6 / opts.throughput_chunks as f64;
     let chunks_per_s = opts.throughput_chunks as f64 / secs;
 
     go_tx.send(0)?;
@@ -134,7 +142,7 @@ fn run<T: Transport>(mut t: T, opts: &BenchTransportOpts) -> anyhow::Result<serd
         checksum += c.log_probs[0] as f64;
         lat_tx.send(())?;
     }
-    let mut actor = sender.join().map_err(|_| anyhow::anyhow!("sender thread panicked"))??;
+    let (mut actor, sender_us) = sender.join().map_err(|_| anyhow::anyhow!("sender thread panicked"))??;
 
     // Weight broadcast: the learner publishes, the actor waits on its end.
     let payload_len = policy_payload_bytes(opts.obs_dim as usize, opts.act_dim as usize, &opts.hidden);
@@ -173,6 +181,10 @@ fn run<T: Transport>(mut t: T, opts: &BenchTransportOpts) -> anyhow::Result<serd
         "chunks_per_s": chunks_per_s,
         "mb_per_s": chunks_per_s * chunk_len as f64 / 1e6,
         "env_steps_per_s": chunks_per_s * opts.t_steps as f64,
+        // Time inside publish_chunk (encode + send, including backpressure waits) and inside
+        // recv_chunk (waiting + decode), per chunk, during the throughput phase.
+        "sender_us_per_chunk": sender_us,
+        "receiver_us_per_chunk": receiver_us,
         "latency": summary(lat_us),
         "weights": { "blob_bytes": payload_len + pnp_proto::WEIGHT_HEADER_LEN, "latency": summary(w_us) },
     }))
@@ -184,8 +196,10 @@ pub fn bench_transport(opts: &BenchTransportOpts) -> anyhow::Result<serde_json::
     let spec = StreamSpec::new(LayoutHash(0x00c0_ffee_0000_0011), opts.obs_dim, opts.act_dim);
     let ns = format!("bench-{}-{}", std::process::id(), std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_nanos());
     let mut shm_t = ShmTransport::new(ns, spec);
+    shm_t.limits.queue_chunks = std::env::var("PNP_BENCH_SHM_QUEUE").ok().and_then(|v| v.parse().ok()).unwrap_or(4);
     shm_t.limits.chunk_bytes_hint = RolloutChunk::synthetic(Default::default(), opts.t_steps, opts.obs_dim, opts.act_dim, 0).encoded_len();
     let shm = run(shm_t, opts)?;
+    let retries = crate::shm::UNDELIVERED_RETRIES.load(std::sync::atomic::Ordering::Relaxed);
     let grpc = run(GrpcTransport::new("127.0.0.1:0".parse()?, spec), opts)?;
     let f = |v: &serde_json::Value, path: &[&str]| path.iter().fold(v, |v, k| &v[*k]).as_f64().unwrap_or(f64::NAN);
     Ok(json!({
@@ -194,6 +208,7 @@ pub fn bench_transport(opts: &BenchTransportOpts) -> anyhow::Result<serde_json::
         "act_dim": opts.act_dim,
         "policy_hidden": opts.hidden,
         "shm": shm,
+        "shm_undelivered_retries": retries,
         "grpc": grpc,
         "shm_vs_grpc_throughput_ratio": f(&shm, &["chunks_per_s"]) / f(&grpc, &["chunks_per_s"]),
         "grpc_vs_shm_latency_p50_ratio": f(&grpc, &["latency", "p50_us"]) / f(&shm, &["latency", "p50_us"]),

@@ -40,6 +40,9 @@ use crate::{ActorEnd, LearnerEnd, ReceivedWeights, StreamSpec, Transport, Transp
 
 type S = ipc_threadsafe::Service;
 
+/// Sends repeated in this process after iceoryx2 reported zero recipients (see `send_with`).
+pub static UNDELIVERED_RETRIES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// Limits of a namespace's services. Every process of a namespace must use the same values.
 #[derive(Debug, Clone)]
 pub struct ShmLimits {
@@ -157,6 +160,7 @@ pub struct ShmLearner {
     weights: Publisher<S, [u8], ()>,
     weights_ready: Notifier<S>,
     stats: TransportStats,
+    last_connection_update: Instant,
     _services: Services,
 }
 
@@ -179,7 +183,7 @@ impl ShmLearner {
             .create()
             .map_err(|e| TransportError::shm(format!("weights publisher: {e:?}")))?;
         let weights_ready = sv.weights_ready.notifier_builder().create().map_err(|e| TransportError::shm(format!("notifier: {e:?}")))?;
-        Ok(Self { spec, chunks, ready, drained, weights, weights_ready, stats: TransportStats::default(), _services: sv })
+        Ok(Self { spec, chunks, ready, drained, weights, weights_ready, stats: TransportStats::default(), last_connection_update: Instant::now(), _services: sv })
     }
 }
 
@@ -187,8 +191,11 @@ impl LearnerEnd for ShmLearner {
     fn recv_chunk(&mut self, timeout: Duration) -> Result<Option<RolloutChunk>, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
-            // Hands the newest weights (history) to actors that joined since the last call.
-            let _ = self.weights.update_connections();
+            // Hands the newest weights (history) to actors that joined since; at most every 50 ms.
+            if self.last_connection_update.elapsed() >= Duration::from_millis(50) {
+                let _ = self.weights.update_connections();
+                self.last_connection_update = Instant::now();
+            }
             if let Some(sample) = self.chunks.receive().map_err(|e| TransportError::shm(format!("receive: {e:?}")))? {
                 let bytes = sample.payload();
                 let n = bytes.len() as u64;
@@ -243,6 +250,8 @@ pub struct ShmActor {
     weights_ready: Listener<S>,
     newest: Option<ReceivedWeights>,
     stats: TransportStats,
+    /// Sends repeated after iceoryx2 reported zero recipients (see `send_with`).
+    pub undelivered_retries: u64,
     _drained: Arc<Listener<S>>,
     services: Services,
 }
@@ -276,7 +285,7 @@ impl ShmActor {
         let ready = sv.rollouts_ready.notifier_builder().create().map_err(|e| TransportError::shm(format!("notifier: {e:?}")))?;
         let weights = sv.weights.subscriber_builder().create().map_err(|e| TransportError::shm(format!("weights subscriber: {e:?}")))?;
         let weights_ready = sv.weights_ready.listener_builder().create().map_err(|e| TransportError::shm(format!("listener: {e:?}")))?;
-        Ok(Self { spec, chunks, ready, weights, weights_ready, newest: None, stats: TransportStats::default(), _drained: drained, services: sv })
+        Ok(Self { spec, chunks, ready, weights, weights_ready, newest: None, stats: TransportStats::default(), undelivered_retries: 0, _drained: drained, services: sv })
     }
 
     /// Waits (sleeping, not spinning) until a learner has subscribed, so that nothing is sent
@@ -309,7 +318,9 @@ impl ShmActor {
                     if start.elapsed() >= self.spec.send_timeout {
                         return Err(TransportError::Backpressure { waited: start.elapsed() });
                     }
-                    let _ = self._drained.timed_wait(|_| {}, Duration::from_millis(5));
+                    self.undelivered_retries += 1;
+                    UNDELIVERED_RETRIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let _ = self._drained.timed_wait(|_| {}, Duration::from_millis(1));
                     continue;
                 }
                 Ok(_) => {}
@@ -343,7 +354,7 @@ impl ShmActor {
 
 impl ActorEnd for ShmActor {
     fn publish_chunk(&mut self, chunk: &RolloutChunk) -> Result<(), TransportError> {
-        chunk.validate()?;
+        // Validated inside encode_into_uninit; a refused chunk's loaned sample goes back unsent.
         self.send_with(chunk.encoded_len(), |out| chunk.encode_into_uninit(out).map(|_| ()).map_err(TransportError::from))
     }
 

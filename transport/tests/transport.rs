@@ -276,3 +276,49 @@ fn a_separate_actor_process_over_shm() {
 fn a_separate_actor_process_over_grpc() {
     with_child_process(grpc(), |t| format!("grpc:{}", t.addr));
 }
+
+/// Stock gRPC tooling works: the health service says SERVING, reflection lists pnp.v1.
+#[test]
+fn grpc_serves_health_and_reflection() {
+    use tokio_stream::StreamExt;
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+
+    let mut t = grpc();
+    let _learner = t.bind_learner().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", t.addr)).unwrap().connect().await.unwrap();
+        let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
+        let r = health.check(tonic_health::pb::HealthCheckRequest { service: "pnp.v1.ActorService".into() }).await.unwrap().into_inner();
+        assert_eq!(r.status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+
+        let mut refl = ServerReflectionClient::new(channel);
+        let req = ServerReflectionRequest { host: String::new(), message_request: Some(MessageRequest::ListServices(String::new())) };
+        let mut stream = refl.server_reflection_info(tokio_stream::iter(vec![req])).await.unwrap().into_inner();
+        let resp = stream.next().await.unwrap().unwrap();
+        let Some(MessageResponse::ListServicesResponse(list)) = resp.message_response else { panic!("{resp:?}") };
+        let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+        for want in ["pnp.v1.ActorService", "pnp.v1.ControlService", "pnp.v1.DiscriminatorService", "grpc.health.v1.Health"] {
+            assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
+        }
+    });
+}
+
+/// A wrong token is refused with UNAUTHENTICATED; the right one gets through.
+#[test]
+fn grpc_requires_the_token_when_configured() {
+    let mut t = grpc();
+    t.options.token = Some("s3cret".into());
+    let _learner = t.bind_learner().unwrap();
+    let mut wrong = t.clone();
+    wrong.options.token = Some("guess".into());
+    match wrong.connect_actor(0) {
+        Err(TransportError::Failed { message, .. }) => assert!(message.contains("token"), "{message}"),
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("a wrong token was let in"),
+    }
+    assert!(t.connect_actor(0).is_ok());
+}

@@ -111,3 +111,30 @@ fn encoder_refuses_what_the_decoder_would() {
     let c = RolloutChunk::zeros(meta(), 0, 11, 5);
     assert_eq!(c.encode(), Err(ChunkError::Empty));
 }
+
+#[test]
+#[ignore = "timing, run by hand: cargo test --release -p pnp-proto -- --ignored --nocapture"]
+fn encode_decode_speed() {
+    let c = RolloutChunk::synthetic(meta(), 2048, 11, 5, 1);
+    let mut buf = c.encode().unwrap();
+    let n = 2000;
+    let t = std::time::Instant::now();
+    for _ in 0..n {
+        c.encode_into(&mut buf).unwrap();
+    }
+    let enc = t.elapsed().as_secs_f64() / n as f64;
+    let mut d = RolloutChunk::default();
+    let t = std::time::Instant::now();
+    for _ in 0..n {
+        d.decode_from(&buf, &expect()).unwrap();
+    }
+    let dec = t.elapsed().as_secs_f64() / n as f64;
+    let t = std::time::Instant::now();
+    let mut x = 0;
+    for _ in 0..n {
+        x ^= crc32c::crc32c(&buf);
+    }
+    let crc = t.elapsed().as_secs_f64() / n as f64;
+    let gb = buf.len() as f64 / 1e9;
+    println!("encode {:.1} us ({:.1} GB/s), decode {:.1} us ({:.1} GB/s), crc32c {:.1} us ({:.1} GB/s) {x}", enc * 1e6, gb / enc, dec * 1e6, gb / dec, crc * 1e6, gb / crc);
+}
