@@ -261,7 +261,14 @@ impl GrpcLearner {
                 .build_v1()
                 .map_err(TransportError::grpc)?;
             let actor = ActorServiceServer::new(svc).max_decoding_message_size(MAX_GRPC_MESSAGE_BYTES).max_encoding_message_size(MAX_GRPC_MESSAGE_BYTES);
-            let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+            // `Server::tcp_nodelay` applies only to sockets tonic accepts itself: set it on each
+            // accepted one here (without it, Nagle's algorithm stalls small writes by ~40 ms).
+            let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener).map(|s| {
+                if let Ok(s) = &s {
+                    let _ = s.set_nodelay(true);
+                }
+                s
+            });
             let fut = Server::builder()
                 .initial_stream_window_size(HTTP2_WINDOW_BYTES)
                 .initial_connection_window_size(HTTP2_WINDOW_BYTES)
