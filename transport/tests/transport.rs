@@ -238,6 +238,13 @@ const CHILD_ENV: &str = "PNP_TRANSPORT_TEST_CHILD";
 fn child_actor_process() {
     let Ok(role) = std::env::var(CHILD_ENV) else { return };
     let (kind, target) = role.split_once(':').unwrap();
+    if kind == "shm-forever" {
+        // Sends until killed.
+        let mut a = ShmTransport::new(target, spec()).connect_actor(9).unwrap();
+        for i in 0.. {
+            a.publish_chunk(&RolloutChunk::synthetic(meta(i), 256, 11, 5, i)).unwrap();
+        }
+    }
     let mut actor: Box<dyn ActorEnd> = match kind {
         "shm" => Box::new(ShmTransport::new(target, spec()).connect_actor(5).unwrap()),
         _ => Box::new(GrpcTransport::new(target.parse().unwrap(), spec()).connect_actor(5).unwrap()),
@@ -321,4 +328,76 @@ fn grpc_requires_the_token_when_configured() {
         Ok(_) => panic!("a wrong token was let in"),
     }
     assert!(t.connect_actor(0).is_ok());
+}
+
+/// More actors than iceoryx2's default of 2 publishers per service, all at once, nothing lost.
+fn many_actors<X: Transport>(mut t: X) {
+    let mut learner = t.bind_learner().unwrap();
+    let actors: Vec<_> = (0..4u32).map(|id| t.connect_actor(id).unwrap()).collect();
+    let threads: Vec<_> = actors
+        .into_iter()
+        .enumerate()
+        .map(|(id, mut a)| {
+            std::thread::spawn(move || {
+                for seq in 0..10 {
+                    let m = ChunkMeta { actor_id: id as u32, sequence: seq, ..meta(0) };
+                    a.publish_chunk(&RolloutChunk::synthetic(m, 256, 11, 5, seq)).unwrap();
+                }
+                assert!(a.flush(T).unwrap());
+                a
+            })
+        })
+        .collect();
+    let mut next = [0u64; 4];
+    for _ in 0..40 {
+        let c = learner.recv_chunk(T).unwrap().expect("chunk arrives");
+        let id = c.meta.actor_id as usize;
+        assert_eq!(c.meta.sequence, next[id], "per-actor order kept");
+        next[id] += 1;
+    }
+    assert_eq!(next, [10; 4]);
+    for th in threads {
+        th.join().unwrap();
+    }
+}
+
+#[test]
+fn four_actors_at_once_over_shm() {
+    many_actors(shm("many"));
+}
+
+#[test]
+fn four_actors_at_once_over_grpc() {
+    many_actors(grpc());
+}
+
+/// An actor killed with SIGKILL mid-stream leaves shared-memory state behind; a restarted
+/// learner and actor in the same namespace work, and the learner goes on meanwhile.
+#[test]
+fn shm_survives_an_actor_killed_mid_stream() {
+    let mut t = shm("kill");
+    let mut learner = t.bind_learner().unwrap();
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_actor_process", "--nocapture", "--test-threads=1"])
+        .env(CHILD_ENV, format!("shm-forever:{}", t.namespace))
+        .spawn()
+        .unwrap();
+    for _ in 0..5 {
+        assert!(learner.recv_chunk(T).unwrap().is_some());
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // Drain what the dead actor left queued; then the learner simply sees no more chunks.
+    while learner.recv_chunk(Duration::from_millis(100)).unwrap().is_some() {}
+    // A new actor joins the running learner.
+    let mut a = t.connect_actor(10).unwrap();
+    a.publish_chunk(&RolloutChunk::synthetic(meta(100), 16, 11, 5, 0)).unwrap();
+    assert_eq!(learner.recv_chunk(T).unwrap().expect("new actor's chunk").meta.sequence, 100);
+    drop(a);
+    drop(learner);
+    // A restarted learner and actor in the same namespace.
+    let mut learner = t.bind_learner().unwrap();
+    let mut a = t.connect_actor(11).unwrap();
+    a.publish_chunk(&RolloutChunk::synthetic(meta(200), 16, 11, 5, 0)).unwrap();
+    assert_eq!(learner.recv_chunk(T).unwrap().expect("after restart").meta.sequence, 200);
 }
