@@ -362,20 +362,20 @@ fn read_f32s(field: &'static str, src: &[u8], dst: &mut Vec<f32>) -> Result<(), 
     } else {
         dst.extend(src.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
     }
-    // Branch-free "any exponent all ones" reduction: vectorizes; the index is searched only on failure.
-    let bad = dst.iter().fold(0u32, |acc, v| acc | ((v.to_bits() & 0x7f80_0000) == 0x7f80_0000) as u32);
-    if bad != 0 {
-        let index = dst.iter().position(|v| !v.is_finite()).unwrap_or(0);
-        return Err(ChunkError::NonFinite { field, index, value: dst[index] });
-    }
-    Ok(())
+    check_finite(field, dst)
+}
+
+/// True when any value is NaN or infinite (exponent bits all ones); branch-free, so it vectorizes.
+fn any_non_finite(v: &[f32]) -> bool {
+    v.iter().fold(0u32, |acc, x| acc | ((x.to_bits() & 0x7f80_0000) == 0x7f80_0000) as u32) != 0
 }
 
 fn check_finite(field: &'static str, v: &[f32]) -> Result<(), ChunkError> {
-    match v.iter().position(|x| !x.is_finite()) {
-        Some(index) => Err(ChunkError::NonFinite { field, index, value: v[index] }),
-        None => Ok(()),
+    if !any_non_finite(v) {
+        return Ok(());
     }
+    let index = v.iter().position(|x| !x.is_finite()).unwrap_or(0);
+    Err(ChunkError::NonFinite { field, index, value: v[index] })
 }
 
 impl RolloutChunk {
