@@ -11,7 +11,8 @@
 //!   token checked when configured.
 //!
 //! Each end owns a small tokio runtime, so the blocking [`LearnerEnd`]/[`ActorEnd`] API works
-//! from plain threads.
+//! from plain threads. Do not create, call or drop an end from inside another tokio runtime
+//! (its methods and its `Drop` block on their own runtime; use `spawn_blocking`).
 
 use std::net::SocketAddr;
 use std::pin::Pin;
