@@ -78,6 +78,11 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Rollout-chunk throughput and latency over iceoryx2 and gRPC, and weight-broadcast latency.
+    Transport {
+        #[arg(long)]
+        json: bool,
+    },
     /// PPO update and AIRL discriminator throughput, with Stable-Baselines3 and imitation
     /// measured in the same run and the ratios.
     Learner {
@@ -205,8 +210,13 @@ fn run(cli: Cli) -> Result<()> {
                 println!("scenario {} · {} env steps", r.scenario, r.env_steps);
                 println!("one workcell: {:.0} env steps/s, {:.0} physics steps/s, {:.1} us per env step", r.env_steps_per_sec, r.physics_steps_per_sec, r.us_per_env_step);
                 println!("reset: {:.0} us; mean awake pallets: {:.2}", r.us_per_reset, r.mean_awake_pallets);
+                println!("idle floor (arm still, nothing awake): {:.0} env steps/s", r.idle_env_steps_per_sec);
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
             }
+        }
+        Command::Bench { what: BenchWhat::Transport { json } } => {
+            let v = pnp_transport::bench_transport(&Default::default())?;
+            println!("{}", if json { serde_json::to_string(&v)? } else { serde_json::to_string_pretty(&v)? });
         }
         Command::Bench { what: BenchWhat::Learner { threads, no_reference, json } } => {
             let opts = pnp_learner::bench::BenchOpts { threads: Some(threads), with_reference: !no_reference, ..Default::default() };

@@ -20,6 +20,9 @@ pub struct EnvBench {
     pub us_per_env_step: f64,
     pub us_per_reset: f64,
     pub mean_awake_pallets: f64,
+    /// The floor: the arm holding still at home with the gripper open and every pallet asleep
+    /// (the cost of the robot and the world alone).
+    pub idle_env_steps_per_sec: f64,
     pub vec_k: usize,
     pub vec_env_steps_per_sec: f64,
     pub vec_physics_steps_per_sec: f64,
@@ -70,6 +73,20 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
     }
     let wall = t0.elapsed().as_secs_f64();
 
+    // The floor: the arm still at home, nothing awake.
+    env.reset(7, ResetOptions::default())?;
+    let home = env.cell().flange_pose().translation.vector;
+    let hold = env.normalize(&home, 0.0, false);
+    let idle_steps = (env_steps / 4).clamp(100, 600); // within one episode's horizon
+    for _ in 0..24 {
+        env.step(&hold, &mut obs)?;
+    }
+    let ti = Instant::now();
+    for _ in 0..idle_steps {
+        env.step(&hold, &mut obs)?;
+    }
+    let idle_rate = idle_steps as f64 / ti.elapsed().as_secs_f64();
+
     // K workcells stepped together on the same core.
     let mut venv = VecEnv::new(&cfg, vec_k, 99)?;
     let d = venv.obs_dim();
@@ -97,6 +114,7 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
         us_per_env_step: wall * 1e6 / env_steps as f64,
         us_per_reset: if resets > 0 { reset_s * 1e6 / resets as f64 } else { 0.0 },
         mean_awake_pallets: awake_sum as f64 / env_steps as f64,
+        idle_env_steps_per_sec: idle_rate,
         vec_k,
         vec_env_steps_per_sec: vec_rate,
         vec_physics_steps_per_sec: vec_rate * phys_per_step,

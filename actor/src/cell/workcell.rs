@@ -63,6 +63,8 @@ struct Finger {
     body: RigidBodyHandle,
     collider: ColliderHandle,
     joint: ImpulseJointHandle,
+    /// The finger's pose in the palm frame when fully open.
+    open_local: Pose,
 }
 
 struct Link {
@@ -130,6 +132,9 @@ pub fn from_pose(p: &Pose) -> Isometry3<f64> {
 /// pallet.)
 const FINGER_STIFFNESS_N_M: Real = 2.0e5;
 const FINGER_DAMPING_N_S_M: Real = 2.0e3;
+/// An opening is over once every finger is this close to fully open.
+const OPEN_SETTLED_M: f64 = 0.0002;
+
 /// A finger this far behind the common stroke is pressing on something (about 400 N with the
 /// servo stiffness above).
 const PRESS_LAG_M: f64 = 0.002;
@@ -392,9 +397,12 @@ impl Workcell {
             let yaw = (u.y).atan2(u.x);
             let stroke0 = if holding { gripper::stroke_touching(g, i, palm_frame_offset(&flange_iso, grip_offset), boss_r) } else { 0.0 };
             let local = Isometry3::new(anchor - u * stroke0, Vector3::z() * yaw);
-            let body = world.insert_body(
-                RigidBodyBuilder::dynamic().pose(to_pose(&(flange_iso * local))).can_sleep(false),
-            );
+            // An open, idle gripper carries its fingers kinematically (their slide joints then
+            // cost the solver nothing, about a third of an idle step); they turn dynamic when a
+            // closing starts.
+            let builder = if holding { RigidBodyBuilder::dynamic() } else { RigidBodyBuilder::kinematic_position_based() };
+            let body = world.insert_body(builder.pose(to_pose(&(flange_iso * local))).can_sleep(false));
+            let open_local = to_pose(&Isometry3::new(anchor, Vector3::z() * yaw));
             let collider = world.insert_collider(
                 ColliderBuilder::cuboid((g.pad_thickness_m / 2.0) as Real, (g.pad_width_m / 2.0) as Real, pad_half_h as Real)
                     .mass(g.finger_mass_kg as Real)
@@ -420,7 +428,7 @@ impl Workcell {
                 .motor_max_force(JointAxis::LinX, g.grip_force_n as Real)
                 .contacts_enabled(false);
             let joint = world.insert_impulse_joint(self.palm, body, joint);
-            self.fingers.push(Finger { body, collider, joint });
+            self.fingers.push(Finger { body, collider, joint, open_local });
         }
 
         self.grip_joint = None;
@@ -479,6 +487,26 @@ impl Workcell {
 
     fn drive_fingers(&mut self, close: bool) {
         self.fingers_closing = close;
+        if close {
+            for f in &self.fingers {
+                self.world.bodies[f.body].set_body_type(RigidBodyType::Dynamic, true);
+            }
+        }
+    }
+
+    /// Back to kinematic fingers once an opening has finished.
+    fn settle_open_fingers(&mut self) {
+        if self.grip != GripState::Opening || self.finger_target_m > 0.0 {
+            return;
+        }
+        if self.fingers.iter().all(|f| self.finger_stroke(f) < OPEN_SETTLED_M) {
+            for f in &self.fingers {
+                let b = &mut self.world.bodies[f.body];
+                b.set_body_type(RigidBodyType::KinematicPositionBased, true);
+                b.set_vels(RigidBodyVelocity::zero(), false);
+            }
+            self.grip = GripState::Open;
+        }
     }
 
     /// Ramps the common finger stroke and hands it to the three servos.
@@ -519,13 +547,20 @@ impl Workcell {
                 self.world.bodies[link.body].set_next_kinematic_position(pose);
             }
             let flange = self.drive.arm().fk(&q);
-            self.world.bodies[self.palm].set_next_kinematic_position(to_pose(&flange));
+            let palm_pose = to_pose(&flange);
+            self.world.bodies[self.palm].set_next_kinematic_position(palm_pose);
+            if self.grip == GripState::Open {
+                for f in &self.fingers {
+                    self.world.bodies[f.body].set_next_kinematic_position(palm_pose * f.open_local);
+                }
+            }
             self.advance_fingers(dt);
             self.world.step();
             self.time_s += dt;
             self.physics_steps += 1;
             self.account_contacts(&mut out, dt);
             self.update_grip(&mut out, &flange);
+            self.settle_open_fingers();
         }
         out.forbidden_force_n /= n.max(1) as f64;
         out.gripper_force_n /= n.max(1) as f64;
