@@ -69,6 +69,9 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
             env.reset(1000 + i, ResetOptions::default())?;
             reset_s += r0.elapsed().as_secs_f64();
             resets += 1;
+            // A fresh walk each episode: one walk can spend a whole run pressed into a stack,
+            // and the figure would then describe that walk rather than the cell.
+            act = Wander::new(1000 + i);
         }
     }
     let wall = t0.elapsed().as_secs_f64();
