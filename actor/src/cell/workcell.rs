@@ -703,6 +703,7 @@ fn palm_frame_offset(flange: &Isometry3<f64>, world_offset: Vector3<f64>) -> Vec
     Vector3::new(local.x, local.y, 0.0)
 }
 
+/// Diagnostics for the examples and for debugging the physics (not used in the step loop).
 impl Workcell {
     /// Contacts of pallet `i` (diagnostics): other part, sub-shapes, deepest distance (m), normal.
     pub fn debug_contacts(&self, i: u32) -> Vec<String> {
@@ -720,34 +721,17 @@ impl Workcell {
         }
         out
     }
-}
 
-impl Workcell {
     /// Current stroke of each finger (0 open, `stroke_m` closed).
     pub fn finger_strokes(&self) -> [f64; 3] {
         [0, 1, 2].map(|i| self.finger_stroke(&self.fingers[i]))
     }
-}
 
-impl Workcell {
     /// World positions of the finger bodies (diagnostics).
     pub fn finger_positions(&self) -> [[f64; 3]; 3] {
         [0, 1, 2].map(|i| {
             let p = from_pose(self.world.bodies[self.fingers[i].body].position()).translation.vector;
             [p.x, p.y, p.z]
-        })
-    }
-}
-
-impl Workcell {
-    /// Each finger's pose in the palm frame (diagnostics): translation and roll/pitch/yaw.
-    pub fn finger_local_poses(&self) -> [[f64; 6]; 3] {
-        let palm = from_pose(self.world.bodies[self.palm].position());
-        [0, 1, 2].map(|i| {
-            let rel = palm.inverse() * from_pose(self.world.bodies[self.fingers[i].body].position());
-            let (r, p, y) = rel.rotation.euler_angles();
-            let t = rel.translation.vector;
-            [t.x, t.y, t.z, r.to_degrees(), p.to_degrees(), y.to_degrees()]
         })
     }
 }
