@@ -91,6 +91,10 @@ impl Transport for GrpcTransport {
 pub trait ActorControl: Send + Sync + 'static {
     fn register(&self, req: pb::RegisterRequest) -> Result<pb::RegisterResponse, Status>;
     fn heartbeat(&self, req: pb::HeartbeatRequest) -> Result<pb::HeartbeatResponse, Status>;
+    /// Hands out episode indices (see `ActorService.ClaimEpisodes`); none by default.
+    fn claim_episodes(&self, _req: pb::ClaimEpisodesRequest) -> Result<pb::ClaimEpisodesResponse, Status> {
+        Ok(pb::ClaimEpisodesResponse { episodes: Vec::new(), finished: true })
+    }
 }
 
 /// A stand-in [`ActorControl`]: ids in order of registration, always keep running.
@@ -104,7 +108,7 @@ impl ActorControl for SequentialIds {
         Ok(pb::RegisterResponse { actor_id: self.next.fetch_add(1, Ordering::Relaxed) as u32, heartbeat_interval_ms: 1000, heartbeat_timeout_ms: 10_000, ..Default::default() })
     }
     fn heartbeat(&self, req: pb::HeartbeatRequest) -> Result<pb::HeartbeatResponse, Status> {
-        Ok(pb::HeartbeatResponse { keep_running: true, latest_policy_version: req.policy_version })
+        Ok(pb::HeartbeatResponse { keep_running: true, latest_policy_version: req.policy_version, assignment_epoch: req.assignment_epoch })
     }
 }
 
@@ -147,7 +151,8 @@ impl ActorService for Svc {
         check_auth(&self.token, &req)?;
         let r = req.into_inner();
         check_protocol(r.protocol_version)?;
-        if r.layout_hash != self.spec.layout_hash.to_string() {
+        // An empty hash: the actor takes whatever layout the run uses (it checks the assignment).
+        if !r.layout_hash.is_empty() && r.layout_hash != self.spec.layout_hash.to_string() {
             return Err(Status::failed_precondition(format!("observation layout hash {}, the run uses {}", r.layout_hash, self.spec.layout_hash)));
         }
         self.control.register(r).map(Response::new)
@@ -158,6 +163,13 @@ impl ActorService for Svc {
         let r = req.into_inner();
         check_protocol(r.protocol_version)?;
         self.control.heartbeat(r).map(Response::new)
+    }
+
+    async fn claim_episodes(&self, req: Request<pb::ClaimEpisodesRequest>) -> Result<Response<pb::ClaimEpisodesResponse>, Status> {
+        check_auth(&self.token, &req)?;
+        let r = req.into_inner();
+        check_protocol(r.protocol_version)?;
+        self.control.claim_episodes(r).map(Response::new)
     }
 
     type StreamRolloutsStream = BoxStream<pb::ChunkAck>;
