@@ -7,8 +7,9 @@
 #
 # Settings (environment or deploy/.env): PNP_IMAGE (pnp:local), PNP_ACTORS (1), PNP_TOKEN_FILE
 # (./token.example, relative to this file; must be readable by uid 10001), PNP_CONTROL_PORT
-# (50051, published on 127.0.0.1 only), PNP_START (small: the run the learner starts at boot when
-# its registry has none; a preset name or a path inside the container), PNP_LOG (info).
+# (50051, published on 127.0.0.1 only), PNP_LEARNER_START (--start=small: the run the learner
+# starts at boot unless its registry has one; --start=PRESET or a path inside the container;
+# set it empty to start nothing), PNP_LOG (info).
 #
 # Actors and the learner share iceoryx2's state across containers (why and how it was tested:
 # docs/deploy.md, "iceoryx2 between containers"):
@@ -57,17 +58,18 @@ services:
 
   learner:
     <<: *pnp
-    command:
-      - learner
-      - --runs=/var/lib/pnp/runs
-      - --listen=0.0.0.0:50051
-      - --actor-listen=0.0.0.0:50052
-      - --discriminator=http://discriminator:50053
-      - --shm-namespace=pnp
-      - --token-file=/run/secrets/pnp_token
-      - --metrics-listen=0.0.0.0:9101
-      - --log-format=json
-      - --start=${PNP_START:-small}
+    # one string (split like a shell line) so that PNP_LEARNER_START can be empty: no run at boot
+    command: >-
+      learner
+      --runs=/var/lib/pnp/runs
+      --listen=0.0.0.0:50051
+      --actor-listen=0.0.0.0:50052
+      --discriminator=http://discriminator:50053
+      --shm-namespace=pnp
+      --token-file=/run/secrets/pnp_token
+      --metrics-listen=0.0.0.0:9101
+      --log-format=json
+      ${PNP_LEARNER_START---start=small}
     volumes:
       - runs:/var/lib/pnp/runs
       - shm:/dev/shm
