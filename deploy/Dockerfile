@@ -1,6 +1,6 @@
 # The pnp image, assembled from files staged by deploy/build-image.sh (no base image, no
 # registry): the build context is deploy/.build/, which holds
-#   base/      the loader, glibc, libstdc++, libgcc_s, libtorch_cpu, libc10, libgomp, libcupti,
+#   base/      a static busybox (wget for HTTP health checks), the loader, glibc, libstdc++, libgcc_s, libtorch_cpu, libc10, libgomp, libcupti,
 #              libcudart (every library `ldd target/release/pnp` lists), /etc/passwd and
 #              /etc/group with the user pnp (10001), /etc/nsswitch.conf, /tmp (1777)
 #   writable/  the directories pnp writes to, owned by pnp

@@ -50,6 +50,19 @@ fi
 
 command -v docker >/dev/null || { log "docker is not installed"; exit 1; }
 
+# A static busybox (Debian's busybox-static, 2 MB) gives the image `wget` for the HTTP health
+# checks of the actors (GET /healthz on the metrics port) and a shell for debugging.
+BUSYBOX="${PNP_BUSYBOX:-/bin/busybox}"
+if [ ! -x "$BUSYBOX" ]; then
+  log "installing busybox-static (Debian package) for the image's health probes"
+  if [ "$(id -u)" = "0" ]; then SUDO=; else SUDO=sudo; fi
+  $SUDO apt-get install -y -qq busybox-static >/dev/null 2>&1 \
+    || { $SUDO apt-get update -qq >/dev/null && $SUDO apt-get install -y -qq busybox-static >/dev/null; }
+fi
+if ldd "$BUSYBOX" >/dev/null 2>&1; then
+  log "$BUSYBOX is dynamically linked; the image needs a static one (busybox-static)"; exit 1
+fi
+
 # --- what goes in: the binary's libraries, resolved --------------------------------------------
 # `ldd` output lines: "libfoo.so.1 => /path/libfoo.so.1 (0x...)" or "/lib64/ld-linux-x86-64.so.2 (0x...)".
 LDD_OUT="$(ldd "$BIN")"
@@ -63,6 +76,7 @@ LIBS="$(awk '$2 == "=>" && $3 ~ /^\// { print $1 "\t" $3 }' <<<"$LDD_OUT")"
 LIB_STAMP="$(
   { printf 'interp\t%s\t' "$INTERP"; stat -L -c '%s %Y' "$INTERP"
     while IFS=$'\t' read -r so path; do printf '%s\t%s\t' "$so" "$path"; stat -L -c '%s %Y' "$path"; done <<<"$LIBS"
+    stat -L -c '%s %Y' "$BUSYBOX"
     sha256sum "$ROOT/deploy/build-image.sh" "$ROOT/deploy/Dockerfile"
   } | sha256sum | cut -c1-16)"
 BIN_HASH="$(sha256sum "$BIN" | cut -c1-64)"
@@ -84,6 +98,7 @@ else
       ln -f "$(readlink -f "$1")" "$2" 2>/dev/null || cp -L --preserve=mode "$1" "$2"
     }
     put "$INTERP" "$B$INTERP"
+    put "$BUSYBOX" "$B/usr/local/bin/busybox"
     while IFS=$'\t' read -r so path; do
       case "$path" in
         # the system's libraries (glibc, libstdc++, libgcc_s) keep their Debian path
@@ -132,9 +147,12 @@ EOF
   fi
   log "docker build -t $IMAGE (context $(du -shL "$STAGE" | cut -f1))"
   # the classic builder (no buildx on this machine) reads the Dockerfile from outside the context
-  DOCKER_BUILDKIT=0 docker build --quiet -t "$IMAGE" \
-    --label "org.pnp.stamp=$STAMP" --label "org.pnp.binary-sha256=$BIN_HASH" \
-    -f "$ROOT/deploy/Dockerfile" "$STAGE" >/dev/null
+  # (its deprecation notice is kept out of the log unless the build fails)
+  if ! out="$(DOCKER_BUILDKIT=0 docker build --quiet -t "$IMAGE" \
+      --label "org.pnp.stamp=$STAMP" --label "org.pnp.binary-sha256=$BIN_HASH" \
+      -f "$ROOT/deploy/Dockerfile" "$STAGE" 2>&1)"; then
+    printf '%s\n' "$out" >&2; log "docker build failed"; exit 1
+  fi
   log "built $IMAGE: $(docker image inspect -f '{{.Size}}' "$IMAGE" | awk '{ printf "%.0f MB", $1 / 1e6 }')"
 fi
 
