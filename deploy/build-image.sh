@@ -147,11 +147,17 @@ EOF
   fi
   log "docker build -t $IMAGE (context $(du -shL "$STAGE" | cut -f1))"
   # the classic builder (no buildx on this machine) reads the Dockerfile from outside the context
+  OLD_ID="$(docker image inspect -f '{{.Id}}' "$IMAGE" 2>/dev/null || true)"
   # (its deprecation notice is kept out of the log unless the build fails)
   if ! out="$(DOCKER_BUILDKIT=0 docker build --quiet -t "$IMAGE" \
       --label "org.pnp.stamp=$STAMP" --label "org.pnp.binary-sha256=$BIN_HASH" \
       -f "$ROOT/deploy/Dockerfile" "$STAGE" 2>&1)"; then
     printf '%s\n' "$out" >&2; log "docker build failed"; exit 1
+  fi
+  # the image this one replaces, if nothing else names it now: remove it (it is 480 MB)
+  if [ -n "$OLD_ID" ] && [ "$OLD_ID" != "$(docker image inspect -f '{{.Id}}' "$IMAGE")" ] \
+     && [ "$(docker image inspect -f '{{len .RepoTags}}' "$OLD_ID" 2>/dev/null || echo 1)" = 0 ]; then
+    docker image rm "$OLD_ID" >/dev/null 2>&1 || true
   fi
   log "built $IMAGE: $(docker image inspect -f '{{.Size}}' "$IMAGE" | awk '{ printf "%.0f MB", $1 / 1e6 }')"
 fi
