@@ -150,6 +150,6 @@ EOF
 if docker compose version >/dev/null 2>&1; then COMPOSE=(docker compose); else COMPOSE=(docker-compose); fi
 log "compose: ${COMPOSE[*]} -f deploy/compose.yaml config -q"
 "${COMPOSE[@]}" -f deploy/compose.yaml config -q
-PNP_ACTORS=3 "${COMPOSE[@]}" -f deploy/compose.yaml config | grep -q "replicas: 3" \
-  || { log "PNP_ACTORS=3 does not give the actors 3 replicas"; exit 1; }
+CONFIG3="$(PNP_ACTORS=3 "${COMPOSE[@]}" -f deploy/compose.yaml config)"
+grep -q "replicas: 3" <<<"$CONFIG3" || { log "PNP_ACTORS=3 does not give the actors 3 replicas"; exit 1; }
 log "all valid"
