@@ -61,7 +61,8 @@ pub const RESERVED_KEYS: &[&str] = &[
 ];
 
 /// Which half of the task a file's episodes demonstrate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum DemoPhase {
     Pick,
     Place,

@@ -1,6 +1,7 @@
 //! What more than one pnp process needs: observation layouts, file formats, and (as they arrive)
 //! the neural nets and transports.
 
+pub mod assignment;
 pub mod atomic_file;
 pub mod dataset;
 pub mod layout;

@@ -37,8 +37,15 @@ struct PpoState {
 impl Ppo {
     /// Writes everything a resumed run needs to continue bit for bit.
     pub fn save_checkpoint(&self, path: &Path, layout: &ObsLayout) -> anyhow::Result<()> {
+        let bytes = self.checkpoint_bytes(layout).with_context(|| format!("saving PPO checkpoint {}", path.display()))?;
+        pnp_common::write_atomic(path, &bytes)?;
+        Ok(())
+    }
+
+    /// The bytes of [`save_checkpoint`](Self::save_checkpoint)'s file.
+    pub fn checkpoint_bytes(&self, layout: &ObsLayout) -> anyhow::Result<Vec<u8>> {
         if layout.dim() != self.obs_dim() {
-            bail!("saving PPO checkpoint {}: layout `{}` has {} features, the policy takes {}", path.display(), layout.name, layout.dim(), self.obs_dim());
+            bail!("layout `{}` has {} features, the policy takes {}", layout.name, layout.dim(), self.obs_dim());
         }
         let mut tensors = BTreeMap::new();
         for (k, v) in self.vs.variables() {
@@ -63,8 +70,28 @@ impl Ppo {
         let mut meta = HashMap::new();
         meta.insert("format".to_string(), "pnp-ppo-checkpoint".to_string());
         meta.insert("state".to_string(), serde_json::to_string(&state)?);
-        let bytes = encode_tensors(&tensors, meta);
-        pnp_common::write_atomic(path, &bytes)?;
+        Ok(encode_tensors(&tensors, meta))
+    }
+
+    /// The policy and value nets as net-file bytes (`actor_critic`): the payload of a policy
+    /// weight blob.
+    pub fn encode_nets(&self, layout: &ObsLayout) -> anyhow::Result<Vec<u8>> {
+        if layout.dim() != self.obs_dim() {
+            bail!("encoding nets: layout `{}` has {} features, the policy takes {}", layout.name, layout.dim(), self.obs_dim());
+        }
+        Ok(pnp_common::nets::encode_net(pnp_common::nets::NET_ACTOR_CRITIC, &self.arch, layout, &self.vs))
+    }
+
+    /// Replaces the policy and value weights with those of an actor-critic net file (a stage 1
+    /// policy to start stage 2 from); the optimizer state and counters are kept. Refuses another
+    /// layout or architecture.
+    pub fn load_nets_bytes(&mut self, origin: &Path, bytes: &[u8], layout: &ObsLayout) -> anyhow::Result<()> {
+        let loaded = pnp_common::nets::load_actor_critic_bytes(origin, bytes, layout, tch::Device::Cpu)?;
+        if loaded.arch != self.arch {
+            bail!("{}: architecture {:?} differs from this agent's {:?}", origin.display(), loaded.arch, self.arch);
+        }
+        let tensors = pnp_common::nets::checkpoint::var_store_tensors(&loaded.vs);
+        copy_into_var_store(origin, &tensors, &mut self.vs)?;
         Ok(())
     }
 
@@ -82,7 +109,12 @@ impl Ppo {
     /// a damaged file, naming which.
     pub fn load_checkpoint(path: &Path, layout: &ObsLayout, device: tch::Device) -> anyhow::Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading PPO checkpoint {}", path.display()))?;
-        let (tensors, meta) = decode_tensors(path, &bytes)?;
+        Self::load_checkpoint_bytes(path, &bytes, layout, device)
+    }
+
+    /// As [`load_checkpoint`](Self::load_checkpoint), from the file's bytes (`path` names them).
+    pub fn load_checkpoint_bytes(path: &Path, bytes: &[u8], layout: &ObsLayout, device: tch::Device) -> anyhow::Result<Self> {
+        let (tensors, meta) = decode_tensors(path, bytes)?;
         if meta.get("format").map(String::as_str) != Some("pnp-ppo-checkpoint") {
             bail!("{} is not a PPO checkpoint (format {:?})", path.display(), meta.get("format"));
         }

@@ -209,6 +209,19 @@ pub fn load_net(
     vs: &mut nn::VarStore,
 ) -> Result<NetHeader, NetFileError> {
     let (header, tensors) = read_net_file(path, net)?;
+    load_decoded(path, net, header, &tensors, arch, layout, vs)
+}
+
+/// The checks and the copy of [`load_net`], for a net file already decoded.
+fn load_decoded(
+    path: &Path,
+    net: &str,
+    header: NetHeader,
+    tensors: &BTreeMap<String, Tensor>,
+    arch: &impl serde::Serialize,
+    layout: &ObsLayout,
+    vs: &mut nn::VarStore,
+) -> Result<NetHeader, NetFileError> {
     layout
         .check(&format!("{net} net"), &header.layout_name, &header.layout_hash, header.layout_dim)
         .map_err(|source| NetFileError::Layout { path: path.into(), source: Box::new(source) })?;
@@ -216,7 +229,7 @@ pub fn load_net(
     if expected != header.arch {
         return Err(NetFileError::Architecture { path: path.into(), expected: expected.to_string(), found: header.arch.to_string() });
     }
-    copy_into_var_store(path, &tensors, vs)?;
+    copy_into_var_store(path, tensors, vs)?;
     Ok(header)
 }
 
@@ -247,12 +260,20 @@ pub const NET_ACTOR_CRITIC: &str = "actor_critic";
 /// an evaluation tool): builds the net the header describes and loads it, refusing another
 /// layout. Variables live under `reward/` in the returned var store.
 pub fn load_reward_net(path: &Path, layout: &ObsLayout, device: tch::Device) -> Result<(nn::VarStore, super::RewardNet), NetFileError> {
-    let (header, _) = read_net_file(path, NET_REWARD)?;
+    let bytes = std::fs::read(path).map_err(|source| NetFileError::Io { path: path.into(), source })?;
+    load_reward_net_bytes(path, &bytes, layout, device)
+}
+
+/// As [`load_reward_net`], from the bytes of such a file (a weight blob's payload); `origin`
+/// names it in errors.
+pub fn load_reward_net_bytes(origin: &Path, bytes: &[u8], layout: &ObsLayout, device: tch::Device) -> Result<(nn::VarStore, super::RewardNet), NetFileError> {
+    let path = origin;
+    let (header, tensors) = decode_net(path, bytes, NET_REWARD)?;
     let arch: super::RewardNetArch = serde_json::from_value(header.arch.clone())
         .map_err(|e| NetFileError::NotANetFile { path: path.into(), why: format!("reward-net arch: {e}") })?;
     let mut vs = nn::VarStore::new(device);
     let net = super::RewardNet::new(&(vs.root() / "reward"), arch.clone(), &mut super::InitRng::seed_from_u64(0));
-    load_net(path, NET_REWARD, &arch, layout, &mut vs)?;
+    load_decoded(path, NET_REWARD, header, &tensors, &arch, layout, &mut vs)?;
     Ok((vs, net))
 }
 
@@ -267,13 +288,21 @@ pub struct LoadedActorCritic {
 /// Reads an actor-critic file (`pi/`, `vf/` variables) written by the learner, building the
 /// nets its header describes; refuses another layout.
 pub fn load_actor_critic(path: &Path, layout: &ObsLayout, device: tch::Device) -> Result<LoadedActorCritic, NetFileError> {
-    let (header, _) = read_net_file(path, NET_ACTOR_CRITIC)?;
+    let bytes = std::fs::read(path).map_err(|e| NetFileError::Io { path: path.into(), source: e })?;
+    load_actor_critic_bytes(path, &bytes, layout, device)
+}
+
+/// As [`load_actor_critic`], from the bytes of such a file (a weight blob's payload); `origin`
+/// names it in errors.
+pub fn load_actor_critic_bytes(origin: &Path, bytes: &[u8], layout: &ObsLayout, device: tch::Device) -> Result<LoadedActorCritic, NetFileError> {
+    let path = origin;
+    let (header, tensors) = decode_net(path, bytes, NET_ACTOR_CRITIC)?;
     let arch: super::ActorCriticArch = serde_json::from_value(header.arch.clone())
         .map_err(|e| NetFileError::NotANetFile { path: path.into(), why: format!("actor-critic arch: {e}") })?;
     let mut vs = nn::VarStore::new(device);
     let mut rng = super::InitRng::seed_from_u64(0);
     let policy = super::GaussianPolicy::new(&(vs.root() / "pi"), &arch, &mut rng);
     let value = super::ValueNet::new(&(vs.root() / "vf"), &arch, &mut rng);
-    load_net(path, NET_ACTOR_CRITIC, &arch, layout, &mut vs)?;
+    load_decoded(path, NET_ACTOR_CRITIC, header, &tensors, &arch, layout, &mut vs)?;
     Ok(LoadedActorCritic { vs, arch, policy, value })
 }

@@ -9,7 +9,7 @@ pub mod reward;
 pub mod running_norm;
 
 pub use checkpoint::{
-    decode_net, encode_net, load_actor_critic, load_net, load_reward_net, read_net_file, save_net, LoadedActorCritic, NetFileError, NetHeader, NET_ACTOR_CRITIC,
+    decode_net, encode_net, load_actor_critic, load_actor_critic_bytes, load_net, load_reward_net, load_reward_net_bytes, read_net_file, save_net, LoadedActorCritic, NetFileError, NetHeader, NET_ACTOR_CRITIC,
     NET_FILE_VERSION, NET_REWARD,
 };
 pub use mlp::{Activation, InitRng, Mlp, MlpArch, WeightInit};
