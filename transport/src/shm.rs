@@ -288,6 +288,12 @@ impl ShmActor {
         Ok(Self { spec, chunks, ready, weights, weights_ready, newest: None, stats: TransportStats::default(), undelivered_retries: 0, _drained: drained, services: sv })
     }
 
+    /// Whether a learner is subscribed to this namespace's rollouts now: false on another host
+    /// (where opening the services only created empty ones), so the caller falls back to gRPC.
+    pub fn learner_present(&self) -> bool {
+        self.services.rollouts.dynamic_config().number_of_subscribers() > 0
+    }
+
     /// Waits (sleeping, not spinning) until a learner has subscribed, so that nothing is sent
     /// into the void. Samples published with no subscriber are not kept.
     fn wait_for_learner(&self) -> Result<(), TransportError> {

@@ -1,0 +1,282 @@
+//! What an actor does for each kind of assignment: expert demonstrations and evaluation episodes
+//! (claimed one at a time, one chunk each) and PPO rollouts (one chunk per workcell per policy
+//! version).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use pnp_actor::config::WorkcellConfig;
+use pnp_actor::demos::{DemoNoise, DemoRecorder};
+use pnp_actor::expert::{Expert, ExpertConfig};
+use pnp_actor::task::{EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome, ACT_DIM};
+use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
+use pnp_learner::rng::LearnerRng;
+use pnp_proto::chunk::{ChunkMeta, RolloutChunk, StepFlags};
+use pnp_proto::v1::RegisterResponse;
+use pnp_proto::LayoutHash;
+use pnp_transport::ActorEnd;
+
+use super::policy::Policy;
+use super::{ActorCounters, Session};
+
+pub struct Ctx<'a> {
+    pub session: &'a Session,
+    pub reg: &'a RegisterResponse,
+    pub asg: &'a Assignment,
+    pub stop: &'a AtomicBool,
+    /// Set by the heartbeat thread when this assignment is over.
+    pub changed: &'a AtomicBool,
+    pub counters: &'a ActorCounters,
+}
+
+impl Ctx<'_> {
+    fn over(&self) -> bool {
+        self.changed.load(Ordering::Relaxed) || self.stop.load(Ordering::Relaxed)
+    }
+}
+
+pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
+    let cfg: WorkcellConfig = serde_json::from_value(ctx.asg.env_config.clone()).context("the assignment's workcell config")?;
+    cfg.validate().context("the assignment's workcell config")?;
+    let result = match &ctx.asg.work {
+        Work::Expert { demo_phase, seed, .. } => {
+            let mut rec = DemoRecorder::new(cfg, *demo_phase, DemoNoise::default())?;
+            episodes(ctx, end.as_mut(), |i| {
+                let ep = rec.record_episode(seed.wrapping_add(i))?;
+                let h = ep.acts.len() / ACT_DIM;
+                let d = ep.obs.len() / (h + 1);
+                let mut c = Rows::new(d);
+                for t in 0..h {
+                    c.push(&ep.obs[t * d..(t + 1) * d], &ep.obs[(t + 1) * d..(t + 2) * d], &ep.acts[t * ACT_DIM..(t + 1) * ACT_DIM], 0.0, ep.stage[t], &ep.infos[t], t + 1 == h, false);
+                }
+                Ok(c)
+            })
+        }
+        Work::Eval { policy, seed, .. } => {
+            let mut env = PnpEnv::new(cfg)?;
+            let mut expert = Expert::new(ExpertConfig::default());
+            let mut net: Option<Policy> = None;
+            if *policy == EvalPolicy::Learned {
+                net = Some(wait_policy(ctx, end.as_mut(), 0)?.context("no policy weights before the assignment ended")?);
+            }
+            episodes(ctx, end.as_mut(), |i| {
+                let d = env.obs_dim();
+                let (mut obs, mut next) = (vec![0f32; d], vec![0f32; d]);
+                env.reset(seed.wrapping_add(i), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
+                expert.reset(&env);
+                env.observe(&mut obs);
+                let mut c = Rows::new(d);
+                loop {
+                    let a: Vec<f32> = match &net {
+                        Some(p) => p.mean(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect(),
+                        None => expert.act(&env).to_vec(),
+                    };
+                    let stage = env.info().stage;
+                    let out = env.step(&a, &mut next)?;
+                    c.push_outcome(&obs, &next, &a, 0.0, stage, &out);
+                    if out.terminated || out.truncated {
+                        return Ok(c);
+                    }
+                    obs.copy_from_slice(&next);
+                }
+            })
+        }
+        Work::Train { seed, rollout_steps, workcells, sync, start } => train(ctx, end.as_mut(), cfg, *seed, *rollout_steps as usize, *workcells as usize, *sync, *start),
+    };
+    // Whatever was sent reaches the learner before this actor registers again.
+    let _ = end.flush(Duration::from_secs(5));
+    result
+}
+
+/// Claims episode indices and sends one chunk per episode until every index is done.
+fn episodes(ctx: &Ctx, end: &mut dyn ActorEnd, mut run: impl FnMut(u64) -> anyhow::Result<Rows>) -> anyhow::Result<()> {
+    while !ctx.over() {
+        let claim = match ctx.session.claim(ctx.reg.actor_id, ctx.asg.epoch, 1) {
+            Ok(c) => c,
+            Err(s) if s.code() == tonic::Code::FailedPrecondition => return Ok(()),
+            Err(s) => bail!("claiming episodes: {}", s.message()),
+        };
+        if claim.episodes.is_empty() {
+            if claim.finished {
+                // Nothing left: idle until the learner hands out the next assignment.
+                while !ctx.over() {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(100));
+            continue;
+        }
+        for i in claim.episodes {
+            let rows = run(i)?;
+            send(ctx, end, rows, 0, i, 0)?;
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, steps: usize, k: usize, sync: bool, start: Start) -> anyhow::Result<()> {
+    let start = match start {
+        Start::Home => EpisodeStart::Home,
+        Start::Holding => EpisodeStart::Holding,
+    };
+    let first = seed.wrapping_add(ctx.reg.actor_id as u64 * k as u64);
+    let mut envs = (0..k).map(|_| PnpEnv::new(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
+    let d = envs[0].obs_dim();
+    let mut obs = vec![0f32; k * d];
+    // Episode seeds: workcell j's n-th episode is seeded from (first + j, n) so that they never
+    // collide between workcells or actors.
+    let mut episode_no = vec![0u64; k];
+    let reset = |env: &mut PnpEnv, j: usize, n: u64, out: &mut [f32]| -> anyhow::Result<()> {
+        env.reset(first.wrapping_add(j as u64).wrapping_add(n.wrapping_mul(0x9E37_79B9)), ResetOptions { start, ..Default::default() })?;
+        env.observe(out);
+        Ok(())
+    };
+    for (j, env) in envs.iter_mut().enumerate() {
+        reset(env, j, 0, &mut obs[j * d..(j + 1) * d])?;
+    }
+    let mut rng = LearnerRng::seed_from_u64(first ^ 0xAC70_45EE);
+    let mut policy: Option<Policy> = None;
+    let mut round = 0u64;
+    let mut next = vec![0f32; d];
+    while !ctx.over() {
+        // Sync: a new version for every round (exact on-policy). Async: the newest at hand.
+        let have = policy.as_ref().map_or(0, |p| p.version);
+        let newer = if sync || policy.is_none() { wait_policy(ctx, end, have)? } else { newest_policy(ctx, end, have)? };
+        match newer {
+            Some(p) => policy = Some(p),
+            None if sync || policy.is_none() => return Ok(()),
+            None => {}
+        }
+        let p = policy.as_ref().expect("a policy");
+        ctx.counters.policy_version.store(p.version, Ordering::Relaxed);
+        let mut rows: Vec<Rows> = (0..k).map(|_| Rows::new(d)).collect();
+        for _ in 0..steps {
+            let (actions, log_probs) = p.sample(&obs, &mut rng);
+            for (j, env) in envs.iter_mut().enumerate() {
+                let a = &actions[j * ACT_DIM..(j + 1) * ACT_DIM];
+                let clipped: Vec<f32> = a.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+                let stage = env.info().stage;
+                let out = env.step(&clipped, &mut next)?;
+                rows[j].push_outcome(&obs[j * d..(j + 1) * d], &next, a, log_probs[j], stage, &out);
+                if out.terminated || out.truncated {
+                    episode_no[j] += 1;
+                    reset(env, j, episode_no[j], &mut obs[j * d..(j + 1) * d])?;
+                } else {
+                    obs[j * d..(j + 1) * d].copy_from_slice(&next);
+                }
+            }
+            if ctx.over() {
+                return Ok(());
+            }
+        }
+        for (j, r) in rows.into_iter().enumerate() {
+            send(ctx, end, r, j as u32, round, p.version)?;
+        }
+        round += 1;
+    }
+    Ok(())
+}
+
+/// Waits for weights newer than `have` while the assignment lasts.
+fn wait_policy(ctx: &Ctx, end: &mut dyn ActorEnd, have: u64) -> anyhow::Result<Option<Policy>> {
+    while !ctx.over() {
+        if let Some(w) = end.wait_weights(have, Duration::from_millis(100))? {
+            return Ok(Some(load(ctx, &w)?));
+        }
+    }
+    Ok(None)
+}
+
+fn newest_policy(ctx: &Ctx, end: &mut dyn ActorEnd, have: u64) -> anyhow::Result<Option<Policy>> {
+    match end.latest_weights(have)? {
+        Some(w) => Ok(Some(load(ctx, &w)?)),
+        None => Ok(None),
+    }
+}
+
+fn load(ctx: &Ctx, w: &pnp_transport::ReceivedWeights) -> anyhow::Result<Policy> {
+    let layout = pnp_actor::task::obs::layout(&ctx.asg.layout).context("layout")?;
+    Policy::from_weights(w, &layout)
+}
+
+fn send(ctx: &Ctx, end: &mut dyn ActorEnd, rows: Rows, env_index: u32, sequence: u64, policy_version: u64) -> anyhow::Result<()> {
+    let n = rows.len() as u64;
+    let hash = LayoutHash::from_hex(&ctx.asg.layout_hash).map_err(|e| anyhow::anyhow!("layout hash: {e:?}"))?;
+    let meta = ChunkMeta { layout_hash: hash, policy_version, reward_net_version: 0, actor_id: ctx.reg.actor_id, env_index, sequence };
+    end.publish_chunk(&rows.into_chunk(meta))?;
+    ctx.counters.env_steps.fetch_add(n, Ordering::Relaxed);
+    ctx.counters.chunks.fetch_add(1, Ordering::Relaxed);
+    Ok(())
+}
+
+/// The columns of one chunk as they are collected.
+struct Rows {
+    d: usize,
+    c: RolloutChunk,
+    /// The episode's grip-failure and safety-violation counts before this row (the flags mark
+    /// the steps where they grew).
+    prev: (u32, u32),
+}
+
+impl Rows {
+    fn new(d: usize) -> Rows {
+        Rows { d, c: RolloutChunk { obs_dim: d as u16, act_dim: ACT_DIM as u16, ..Default::default() }, prev: (0, 0) }
+    }
+
+    fn len(&self) -> usize {
+        self.c.obs.len() / self.d
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn push(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, info: &StepInfo, truncated: bool, terminated: bool) {
+        if info.episode_steps <= 1 {
+            self.prev = (0, 0);
+        }
+        let grew = (info.grip_failures > self.prev.0, info.safety_violations > self.prev.1);
+        self.prev = (info.grip_failures, info.safety_violations);
+        let c = &mut self.c;
+        c.obs.extend_from_slice(obs);
+        c.next_obs.extend_from_slice(next);
+        c.actions.extend_from_slice(a);
+        c.log_probs.push(log_prob);
+        c.rewards.push(info_reward(info));
+        c.contact_force_n.push(info.contact_force_n as f32);
+        c.gripper_force_n.push(info.gripper_force_n as f32);
+        c.stage.push(stage);
+        c.flags.push(flags(info, terminated, truncated, grew));
+    }
+
+    fn push_outcome(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, out: &StepOutcome) {
+        self.push(obs, next, a, log_prob, stage, &out.info, out.truncated, out.terminated);
+        *self.c.rewards.last_mut().expect("a row") = out.reward as f32;
+    }
+
+    fn into_chunk(mut self, meta: ChunkMeta) -> RolloutChunk {
+        self.c.meta = meta;
+        self.c
+    }
+}
+
+fn info_reward(info: &StepInfo) -> f32 {
+    info.reward.total as f32
+}
+
+fn flags(info: &StepInfo, terminated: bool, truncated: bool, (grip_failed, violated): (bool, bool)) -> u8 {
+    let mut f = 0u8;
+    let mut set = |on: bool, bit: u8| {
+        if on {
+            f |= bit;
+        }
+    };
+    set(terminated, StepFlags::TERMINATED);
+    set(truncated, StepFlags::TRUNCATED);
+    set(info.picked, StepFlags::PICKED);
+    set(info.placed, StepFlags::PLACED);
+    set(info.seated == Some(true), StepFlags::SEATED);
+    set(grip_failed, StepFlags::GRIP_FAILURE);
+    set(violated, StepFlags::SAFETY_VIOLATION);
+    f
+}

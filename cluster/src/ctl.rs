@@ -1,0 +1,1 @@
+//! `pnp ctl`: the control-API client.

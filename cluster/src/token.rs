@@ -1,0 +1,39 @@
+//! Bearer tokens of the control API and the actor service: from a file (`--token-file`) or the
+//! environment (`PNP_TOKEN`). A server without a token refuses to bind anything but loopback.
+
+use std::path::Path;
+
+use anyhow::{bail, Context};
+
+pub const TOKEN_ENV: &str = "PNP_TOKEN";
+
+/// The token from `file` if given, else from `PNP_TOKEN`, else none. A file must hold one
+/// non-empty line (trailing whitespace ignored).
+pub fn load(file: Option<&Path>) -> anyhow::Result<Option<String>> {
+    if let Some(f) = file {
+        let text = std::fs::read_to_string(f).with_context(|| format!("reading token file {}", f.display()))?;
+        let t = text.trim();
+        if t.is_empty() || t.contains(char::is_whitespace) {
+            bail!("token file {} must hold one token without spaces", f.display());
+        }
+        return Ok(Some(t.to_string()));
+    }
+    Ok(std::env::var(TOKEN_ENV).ok().map(|t| t.trim().to_string()).filter(|t| !t.is_empty()))
+}
+
+/// Refuses to serve on a non-loopback address without a token.
+pub fn check_bind(addr: &std::net::SocketAddr, token: &Option<String>, what: &str) -> anyhow::Result<()> {
+    if token.is_none() && !addr.ip().is_loopback() {
+        bail!("{what}: refusing to listen on {addr} without a token (give --token-file or {TOKEN_ENV}, or bind 127.0.0.1)");
+    }
+    Ok(())
+}
+
+/// Adds `authorization: Bearer <token>` to a request.
+pub fn authorize<T>(req: &mut tonic::Request<T>, token: &Option<String>) {
+    if let Some(t) = token {
+        if let Ok(v) = format!("Bearer {t}").parse() {
+            req.metadata_mut().insert("authorization", v);
+        }
+    }
+}
