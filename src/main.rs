@@ -9,6 +9,8 @@ use pnp_actor::eval::EvalReport;
 use pnp_common::dataset::DemoPhase;
 use std::path::PathBuf;
 
+mod roles;
+
 #[derive(Parser)]
 #[command(name = "pnp", version, about = "Learning robust pallet pick-and-place from demonstrations")]
 struct Cli {
@@ -18,6 +20,17 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run a whole pipeline on an embedded single-host cluster (discriminator, learner and
+    /// actors as processes, iceoryx2 between them) and wait for its end.
+    Train(roles::TrainArgs),
+    /// The learner role: control API, run registry, PPO, coordination of the phases.
+    Learner(roles::LearnerArgs),
+    /// The discriminator role: the AIRL service.
+    Discriminator(roles::DiscArgs),
+    /// The rollout-actor role: steps workcells for the learner.
+    Actor(roles::ActorArgs),
+    /// Talk to a running cluster's control API.
+    Ctl(roles::CtlArgs),
     /// Evaluate a policy: success rates with 95% intervals, episode length, safety violations.
     Eval {
         #[arg(long, value_enum, default_value = "expert")]
@@ -155,6 +168,11 @@ fn print_eval_table(r: &EvalReport) {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Train(a) => roles::train(a)?,
+        Command::Learner(a) => roles::learner(a)?,
+        Command::Discriminator(a) => roles::discriminator(a)?,
+        Command::Actor(a) => roles::actor(a)?,
+        Command::Ctl(a) => roles::ctl(a)?,
         Command::Eval { policy: Policy::Expert, scenario: s, episodes, seed, json } => {
             let episodes = positive("episodes", episodes)?;
             let seed = non_negative("seed", seed)?;
@@ -249,8 +267,12 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() {
-    tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).init();
-    if let Err(e) = run(Cli::parse()) {
+    let cli = Cli::parse();
+    // The roles choose their log format; the tools log only what RUST_LOG asks for.
+    if !matches!(cli.command, Command::Train(_) | Command::Learner(_) | Command::Discriminator(_) | Command::Actor(_)) {
+        tracing_subscriber::fmt().with_writer(std::io::stderr).with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).init();
+    }
+    if let Err(e) = run(cli) {
         eprintln!("error: {e:#}");
         std::process::exit(2);
     }

@@ -77,7 +77,18 @@ impl Airl {
 
     /// Writes everything needed to continue bit for bit (given the same demonstrations).
     pub fn save_checkpoint(&self, path: &Path, layout: &ObsLayout) -> anyhow::Result<()> {
-        let mut tensors = BTreeMap::new();
+        pnp_common::write_atomic(path, &self.checkpoint_bytes(layout, BTreeMap::new())?)?;
+        Ok(())
+    }
+
+    /// The bytes [`Airl::save_checkpoint`] writes, with `extra` tensors added (names outside
+    /// `phase/`, for example the discriminator service's reward-net version): they are covered
+    /// by the file's checksum and come back from [`Airl::load_checkpoint_bytes`].
+    pub fn checkpoint_bytes(&self, layout: &ObsLayout, extra: BTreeMap<String, Tensor>) -> anyhow::Result<Vec<u8>> {
+        if let Some(name) = extra.keys().find(|k| k.starts_with("phase/")) {
+            bail!("extra checkpoint tensor `{name}`: the `phase/` prefix belongs to the trainer's own state");
+        }
+        let mut tensors = extra;
         let mut phases = BTreeMap::new();
         for (key, p) in &self.phases {
             for (k, v) in p.vs.variables() {
@@ -117,15 +128,26 @@ impl Airl {
             ("format".to_string(), "pnp-airl-checkpoint".to_string()),
             ("state".to_string(), serde_json::to_string(&state)?),
         ]);
-        pnp_common::write_atomic(path, &encode_tensors(&tensors, meta))?;
-        Ok(())
+        Ok(encode_tensors(&tensors, meta))
     }
 
     /// Restores a trainer saved by [`Airl::save_checkpoint`] with the same demonstrations
     /// (`demos`, by phase) and observation layout; says what differs otherwise.
     pub fn load_checkpoint(path: &Path, layout: &ObsLayout, demos: Vec<(String, Transitions)>, device: tch::Device) -> anyhow::Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading AIRL checkpoint {}", path.display()))?;
-        let (tensors, meta) = decode_tensors(path, &bytes)?;
+        Ok(Self::load_checkpoint_bytes(path, &bytes, layout, demos, device)?.0)
+    }
+
+    /// [`Airl::load_checkpoint`] on bytes already read (`path` names them in errors); also gives
+    /// back the extra tensors saved with [`Airl::checkpoint_bytes`] (on the CPU).
+    pub fn load_checkpoint_bytes(
+        path: &Path,
+        bytes: &[u8],
+        layout: &ObsLayout,
+        demos: Vec<(String, Transitions)>,
+        device: tch::Device,
+    ) -> anyhow::Result<(Self, BTreeMap<String, Tensor>)> {
+        let (tensors, meta) = decode_tensors(path, bytes)?;
         if meta.get("format").map(String::as_str) != Some("pnp-airl-checkpoint") {
             bail!("{} is not an AIRL checkpoint (format {:?})", path.display(), meta.get("format"));
         }
@@ -173,6 +195,7 @@ impl Airl {
             p.disc_steps = ps.disc_steps;
         }
         airl.rng = LearnerRng::from_state(&state.rng).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        Ok(airl)
+        let extra = tensors.into_iter().filter(|(k, _)| !k.starts_with("phase/")).collect();
+        Ok((airl, extra))
     }
 }

@@ -1,6 +1,7 @@
 //! AIRL for pnp (thesis eqs. 2.21-2.23, 4.1.1): the discriminator D = exp(f) / (exp(f) + pi),
 //! reward nets per task phase, the generator replay buffer, diagnostics, the round loop with a
-//! PPO generator, and full-resume checkpoints. Checked against imitation 1.0.1.
+//! PPO generator, full-resume checkpoints, and the AIRL gRPC service ([`service`]). Checked
+//! against imitation 1.0.1.
 
 pub mod airl;
 pub mod bench;
@@ -8,6 +9,7 @@ pub mod checkpoint;
 pub mod demos;
 pub mod eval;
 pub mod rounds;
+pub mod service;
 pub mod trainer;
 pub mod transitions;
 

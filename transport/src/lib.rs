@@ -103,7 +103,7 @@ pub struct TransportStats {
 }
 
 impl TransportStats {
-    pub(crate) fn refuse(&mut self, kind: &str) {
+    pub fn refuse(&mut self, kind: &str) {
         self.chunks_refused += 1;
         *self.refused_by_kind.entry(kind.to_string()).or_default() += 1;
     }

@@ -1,1 +1,249 @@
-//! The learner.
+//! The learner (`pnp learner`): the coordinator of runs. It serves the control API, takes runs
+//! from the registry one at a time (resuming any a crashed learner left running), and drives
+//! each phase through the actors and the discriminator service (`phases`). Stop is graceful:
+//! the update in hand finishes, a checkpoint is written, the actors are released.
+
+mod actors;
+pub mod control;
+mod inbox;
+mod phases;
+mod progress;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use pnp_common::runspec::RunSpec;
+use pnp_learner::registry::{PhaseStatus, RunStatus, RunStore};
+use pnp_proto::LayoutHash;
+use pnp_transport::StreamSpec;
+
+use actors::Actors;
+use phases::{PhaseEnd, RunCtx};
+use progress::Progress;
+
+#[derive(Debug, Clone)]
+pub struct LearnerOptions {
+    pub runs_dir: PathBuf,
+    pub control_listen: SocketAddr,
+    pub actor_listen: SocketAddr,
+    pub discriminator_url: String,
+    /// iceoryx2 namespace for actors on this host; `None`: gRPC only.
+    pub shm_namespace: Option<String>,
+    pub token: Option<String>,
+    pub metrics_listen: Option<SocketAddr>,
+    /// A run spec (preset or path) to start at boot when the registry holds no run yet.
+    pub start: Option<String>,
+    pub heartbeat_timeout: Duration,
+}
+
+/// Prometheus metrics of the learner.
+pub struct LearnerMetrics {
+    pub m: pnp_telemetry::Metrics,
+    pub dropped_chunks: pnp_telemetry::CounterFamily,
+    pub updates: pnp_telemetry::Counter,
+    pub policy_version: pnp_telemetry::Gauge,
+    pub diag: pnp_telemetry::GaugeFamily,
+    pub live_actors: pnp_telemetry::Gauge,
+    pub refused_chunks: pnp_telemetry::GaugeFamily,
+}
+
+impl LearnerMetrics {
+    fn new() -> Self {
+        let m = pnp_telemetry::Metrics::new("learner");
+        LearnerMetrics {
+            dropped_chunks: m.counter_family("learner_dropped_chunks", "chunks dropped by the learner, by reason (stale, duplicate_episode, wrong_length)", "reason"),
+            updates: m.counter("learner_updates", "PPO updates"),
+            policy_version: m.gauge("learner_policy_version", "newest policy version published"),
+            diag: m.gauge_family("learner_update", "diagnostics of the last update (PPO, discriminator, speed, policy lag)", "name"),
+            live_actors: m.gauge("learner_live_actors", "actors heard from within the heartbeat timeout"),
+            refused_chunks: m.gauge_family("learner_refused_chunks", "chunks refused at the transport boundary, by kind", "kind"),
+            m,
+        }
+    }
+
+    pub fn observe_update(&self, diag: &[(String, f64)], version: u64) {
+        self.updates.inc();
+        self.policy_version.set(version as f64);
+        for (k, v) in diag {
+            if v.is_finite() {
+                self.diag.set(k, *v);
+            }
+        }
+    }
+}
+
+/// Runs the learner until `stop` is set.
+pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
+    crate::token::check_bind(&opts.control_listen, &opts.token, "control API")?;
+    crate::token::check_bind(&opts.actor_listen, &opts.token, "actor service")?;
+    std::fs::create_dir_all(&opts.runs_dir).with_context(|| format!("creating {}", opts.runs_dir.display()))?;
+    let store = RunStore::open(&opts.runs_dir)?;
+    let progress = Arc::new(Progress::default());
+    let metrics = Arc::new(LearnerMetrics::new());
+    let _metrics_server = match opts.metrics_listen {
+        Some(a) => Some(pnp_telemetry::serve(a, metrics.m.clone())?),
+        None => None,
+    };
+    let wake = Arc::new((std::sync::Mutex::new(false), std::sync::Condvar::new()));
+    let control = control::ControlServer::start(opts, Arc::clone(&progress), Arc::clone(&wake))?;
+    tracing::info!(addr = %control.local_addr(), runs = %opts.runs_dir.display(), "control API listening");
+    if let Some(spec) = &opts.start {
+        if store.registry.list_runs()?.is_empty() {
+            let spec = RunSpec::load(spec)?;
+            let run = store.create_run(&spec)?;
+            tracing::info!(run = %run.id, "started the boot run");
+        }
+    }
+    let owner = format!("{}:{}", hostname(), std::process::id());
+    let actors = Actors::new(opts.heartbeat_timeout, opts.shm_namespace.clone().unwrap_or_default());
+    // Runs a crashed learner left running or stopping are resumed first.
+    let mut resume: Vec<String> = store.registry.stale_runs(Duration::ZERO)?.into_iter().map(|r| r.id).collect();
+    while !stop.load(Ordering::Relaxed) {
+        let next = match resume.pop() {
+            Some(id) => Some(id),
+            None => store.registry.runs_with_status(&[RunStatus::Queued])?.into_iter().min_by_key(|r| r.seq).map(|r| r.id),
+        };
+        let Some(id) = next else {
+            let (lock, cv) = &*wake;
+            let g = lock.lock().unwrap();
+            let (mut g, _) = cv.wait_timeout(g, Duration::from_millis(500)).unwrap();
+            *g = false;
+            continue;
+        };
+        let run = store.registry.claim_run(&id, &owner)?;
+        tracing::info!(run = %run.id, attempt = run.attempts, "running");
+        if let Err(e) = execute(opts, &store, &run.id, &run.spec, &actors, &progress, &metrics, &stop) {
+            let msg = format!("{e:#}");
+            tracing::error!(run = %run.id, error = %msg, "run failed");
+            let _ = store.registry.set_run_status(&run.id, RunStatus::Failed, Some(&msg));
+        }
+        actors.clear();
+    }
+    control.shutdown();
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec, actors: &Arc<Actors>, progress: &Progress, metrics: &LearnerMetrics, stop: &AtomicBool) -> anyhow::Result<()> {
+    let layout = pnp_actor::task::obs::layout(spec.observation_layout.as_str()).context("observation layout")?;
+    let hash = LayoutHash::from_hex(&layout.hash()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut sspec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
+    sspec.send_timeout = Duration::from_secs(120);
+    let inbox = inbox::Inbox::open(sspec, opts.actor_listen, opts.token.clone(), opts.shm_namespace.as_deref(), Arc::clone(actors))?;
+    progress.set_run(run_id);
+    let log = pnp_telemetry::RunLog::open(&store.artifacts.run_dir(run_id).join("logs")).ok();
+    let stop_asked = || -> bool {
+        stop.load(Ordering::Relaxed) || store.registry.run(run_id).map(|r| r.status == RunStatus::Stopping).unwrap_or(false)
+    };
+    // Policy versions count up across phases, and each claim of the run (a resume after a
+    // crash) starts a million above the last: a blob a dead learner left in shared memory never
+    // outranks the new learner's.
+    let policy_version = store
+        .registry
+        .phases(run_id)?
+        .iter()
+        .filter_map(|p| p.metrics.as_ref()?.get("policy_version")?.as_u64())
+        .max()
+        .unwrap_or(0)
+        + 1_000_000 * store.registry.run(run_id)?.attempts as u64;
+    let mut ctx = RunCtx {
+        store,
+        run_id,
+        spec,
+        layout,
+        hash,
+        actors,
+        inbox: &inbox,
+        stop: &stop_asked,
+        progress,
+        disc_url: &opts.discriminator_url,
+        token: opts.token.clone(),
+        policy_version,
+        log,
+        metrics,
+    };
+    for &phase in &spec.phases {
+        let rec = store.registry.phase(run_id, phase)?;
+        if rec.status == PhaseStatus::Completed {
+            continue;
+        }
+        if stop_asked() {
+            break;
+        }
+        store.registry.start_phase(run_id, phase)?;
+        tracing::info!(run = run_id, phase = phase.as_str(), "phase started");
+        let heartbeat = heartbeat_thread(opts.runs_dir.clone(), run_id.to_string());
+        let outcome = phases::run_phase(&mut ctx, phase);
+        drop(heartbeat);
+        metrics.live_actors.set(actors.live() as f64);
+        match outcome {
+            Ok(PhaseEnd::Completed(m)) => {
+                store.registry.complete_phase(run_id, phase, &m)?;
+                tracing::info!(run = run_id, phase = phase.as_str(), "phase completed");
+            }
+            Ok(PhaseEnd::Stopped) => {
+                store.registry.stop_phase(run_id, phase, None)?;
+                break;
+            }
+            Err(e) => {
+                let msg = format!("{e:#}");
+                store.registry.fail_phase(run_id, phase, &msg)?;
+                store.registry.set_run_status(run_id, RunStatus::Failed, Some(&format!("phase {}: {msg}", phase.as_str())))?;
+                return Ok(());
+            }
+        }
+    }
+    let status = store.registry.run(run_id)?.status;
+    let all_done = spec.phases.iter().all(|p| store.registry.phase(run_id, *p).map(|r| r.status == PhaseStatus::Completed).unwrap_or(false));
+    if all_done {
+        store.registry.set_run_status(run_id, RunStatus::Completed, None)?;
+        tracing::info!(run = run_id, "run completed");
+    } else if status == RunStatus::Stopping || status == RunStatus::Running && !stop.load(Ordering::Relaxed) {
+        store.registry.set_run_status(run_id, if status == RunStatus::Running { RunStatus::Stopping } else { status }, None).ok();
+        store.registry.set_run_status(run_id, RunStatus::Stopped, None)?;
+        tracing::info!(run = run_id, "run stopped");
+    }
+    // Process shutdown leaves the run `running`: the next learner resumes it.
+    Ok(())
+}
+
+/// Keeps the run's registry heartbeat fresh while a phase runs (its own registry connection).
+struct Heartbeat {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Heartbeat {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn heartbeat_thread(root: PathBuf, run_id: String) -> Heartbeat {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = Arc::clone(&stop);
+    let thread = std::thread::spawn(move || {
+        let Ok(store) = RunStore::open(&root) else { return };
+        while !s.load(Ordering::Relaxed) {
+            let _ = store.registry.heartbeat(&run_id);
+            for _ in 0..20 {
+                if s.load(Ordering::Relaxed) {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    });
+    Heartbeat { stop, thread: Some(thread) }
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/etc/hostname").map(|s| s.trim().to_string()).unwrap_or_else(|_| "localhost".into())
+}

@@ -1,0 +1,196 @@
+//! The learner's side of Register, Heartbeat and ClaimEpisodes: who is alive, what work is
+//! handed out, and which episodes are claimed and done. Shared between the gRPC server's
+//! threads and the coordinator.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use pnp_common::assignment::Assignment;
+use pnp_proto::v1::{self as pb};
+use pnp_transport::grpc::ActorControl;
+use tonic::Status;
+
+pub const HEARTBEAT_INTERVAL_MS: u32 = 500;
+
+struct ActorEntry {
+    name: String,
+    last_seen: Instant,
+    /// The epoch the actor registered for.
+    epoch: u64,
+    policy_version: u64,
+    env_steps: u64,
+}
+
+/// Episode indices of an episode assignment: free, claimed by an actor, or done.
+#[derive(Default)]
+struct EpisodePool {
+    free: BTreeSet<u64>,
+    claimed: BTreeMap<u64, u32>,
+    done: BTreeSet<u64>,
+    total: u64,
+}
+
+#[derive(Default)]
+struct State {
+    ids: BTreeMap<String, u32>,
+    actors: BTreeMap<u32, ActorEntry>,
+    assignment: Option<Assignment>,
+    epoch: u64,
+    pool: EpisodePool,
+    latest_policy: u64,
+    dropped: u64,
+}
+
+/// Live actors and the current assignment.
+pub struct Actors {
+    state: Mutex<State>,
+    pub heartbeat_timeout: Duration,
+    pub shm_namespace: String,
+}
+
+impl Actors {
+    pub fn new(heartbeat_timeout: Duration, shm_namespace: String) -> Arc<Actors> {
+        Arc::new(Actors { state: Mutex::new(State::default()), heartbeat_timeout, shm_namespace })
+    }
+
+    /// Hands out new work (a new epoch); `episodes` > 0 for episode work. Actors learn of it
+    /// with their next heartbeat and register again.
+    pub fn assign(&self, mut a: Assignment, episodes: u64) -> u64 {
+        let mut s = self.state.lock().unwrap();
+        s.epoch += 1;
+        a.epoch = s.epoch;
+        s.assignment = Some(a);
+        s.pool = EpisodePool { free: (0..episodes).collect(), total: episodes, ..Default::default() };
+        s.epoch
+    }
+
+    /// No work: actors idle (registration answers UNAVAILABLE, they retry).
+    pub fn clear(&self) {
+        let mut s = self.state.lock().unwrap();
+        s.epoch += 1;
+        s.assignment = None;
+        s.pool = EpisodePool::default();
+    }
+
+    pub fn set_latest_policy(&self, v: u64) {
+        self.state.lock().unwrap().latest_policy = v;
+    }
+
+    /// Marks an episode done (its chunk arrived); false if it was done already (a duplicate).
+    pub fn episode_done(&self, i: u64) -> bool {
+        let mut s = self.state.lock().unwrap();
+        s.pool.claimed.remove(&i);
+        s.pool.free.remove(&i);
+        i < s.pool.total && s.pool.done.insert(i)
+    }
+
+    pub fn episodes_done(&self) -> u64 {
+        self.state.lock().unwrap().pool.done.len() as u64
+    }
+
+    /// Drops actors silent for longer than the heartbeat timeout and returns their episodes
+    /// to the pool. Returns the ids still alive on the current epoch.
+    pub fn sweep(&self) -> Vec<u32> {
+        let mut s = self.state.lock().unwrap();
+        let timeout = self.heartbeat_timeout;
+        let dead: Vec<u32> = s.actors.iter().filter(|(_, a)| a.last_seen.elapsed() > timeout).map(|(id, _)| *id).collect();
+        for id in &dead {
+            let a = s.actors.remove(id).expect("listed");
+            tracing::warn!(actor_id = id, name = %a.name, "actor silent past the heartbeat timeout; dropped");
+            s.dropped += 1;
+            let back: Vec<u64> = s.pool.claimed.iter().filter(|(_, who)| *who == id).map(|(i, _)| *i).collect();
+            for i in back {
+                s.pool.claimed.remove(&i);
+                s.pool.free.insert(i);
+            }
+        }
+        let epoch = s.epoch;
+        s.actors.iter().filter(|(_, a)| a.epoch == epoch).map(|(id, _)| *id).collect()
+    }
+
+    pub fn dropped(&self) -> u64 {
+        self.state.lock().unwrap().dropped
+    }
+
+    pub fn live(&self) -> usize {
+        self.state.lock().unwrap().actors.len()
+    }
+
+    pub fn env_steps(&self) -> u64 {
+        self.state.lock().unwrap().actors.values().map(|a| a.env_steps).sum()
+    }
+}
+
+impl ActorControl for Actors {
+    fn register(&self, req: pb::RegisterRequest) -> Result<pb::RegisterResponse, Status> {
+        let mut s = self.state.lock().unwrap();
+        let Some(a) = s.assignment.clone() else {
+            return Err(Status::unavailable("no run is active on this learner; retry later"));
+        };
+        if !req.layout_hash.is_empty() && req.layout_hash != a.layout_hash {
+            return Err(Status::failed_precondition(format!("observation layout hash {}, the run uses {}", req.layout_hash, a.layout_hash)));
+        }
+        if req.actor_name.is_empty() {
+            return Err(Status::invalid_argument("`actor_name` is empty"));
+        }
+        let next = s.ids.len() as u32;
+        let id = *s.ids.entry(req.actor_name.clone()).or_insert(next);
+        let epoch = s.epoch;
+        // A re-registration hands back what the old session held.
+        let back: Vec<u64> = s.pool.claimed.iter().filter(|(_, who)| **who == id).map(|(i, _)| *i).collect();
+        for i in back {
+            s.pool.claimed.remove(&i);
+            s.pool.free.insert(i);
+        }
+        s.actors.insert(id, ActorEntry { name: req.actor_name.clone(), last_seen: Instant::now(), epoch, policy_version: 0, env_steps: 0 });
+        tracing::info!(actor_id = id, name = %req.actor_name, epoch, "actor registered");
+        let env_config_json = a.env_config.to_string();
+        Ok(pb::RegisterResponse {
+            actor_id: id,
+            run_id: a.run_id.clone(),
+            env_config_json,
+            base_seed: 0,
+            chunk_steps: match &a.work {
+                pnp_common::assignment::Work::Train { rollout_steps, .. } => *rollout_steps,
+                _ => 0,
+            },
+            heartbeat_interval_ms: HEARTBEAT_INTERVAL_MS,
+            heartbeat_timeout_ms: self.heartbeat_timeout.as_millis() as u32,
+            mode: a.work.mode().to_string(),
+            assignment_json: serde_json::to_string(&a).expect("assignment serializes"),
+            assignment_epoch: epoch,
+            shm_namespace: self.shm_namespace.clone(),
+        })
+    }
+
+    fn heartbeat(&self, req: pb::HeartbeatRequest) -> Result<pb::HeartbeatResponse, Status> {
+        let mut s = self.state.lock().unwrap();
+        let (epoch, latest) = (s.epoch, s.latest_policy);
+        let Some(a) = s.actors.get_mut(&req.actor_id) else {
+            // Dropped after a timeout (or the learner restarted): register again.
+            return Ok(pb::HeartbeatResponse { keep_running: false, latest_policy_version: latest, assignment_epoch: epoch });
+        };
+        a.last_seen = Instant::now();
+        a.policy_version = req.policy_version;
+        a.env_steps = req.env_steps;
+        Ok(pb::HeartbeatResponse { keep_running: true, latest_policy_version: latest, assignment_epoch: epoch })
+    }
+
+    fn claim_episodes(&self, req: pb::ClaimEpisodesRequest) -> Result<pb::ClaimEpisodesResponse, Status> {
+        let mut s = self.state.lock().unwrap();
+        if req.assignment_epoch != s.epoch {
+            return Err(Status::failed_precondition(format!("assignment {} is over; the current one is {}", req.assignment_epoch, s.epoch)));
+        }
+        if !s.actors.contains_key(&req.actor_id) {
+            return Err(Status::failed_precondition(format!("actor {} is not registered", req.actor_id)));
+        }
+        let take: Vec<u64> = s.pool.free.iter().take(req.max.max(1) as usize).copied().collect();
+        for i in &take {
+            s.pool.free.remove(i);
+            s.pool.claimed.insert(*i, req.actor_id);
+        }
+        let finished = s.pool.done.len() as u64 == s.pool.total;
+        Ok(pb::ClaimEpisodesResponse { episodes: take, finished })
+    }
+}

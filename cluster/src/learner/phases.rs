@@ -1,0 +1,605 @@
+//! The five phases of a run (ARCHITECTURE.md), each driven through the actors:
+//!
+//! - `demos`: actors run the expert with noise, one chunk per episode; the learner writes the
+//!   pick and place datasets (`demos/{pick,place}.safetensors`).
+//! - `airl-pick`, `airl-place`: AIRL rounds (imitation's order, discriminator/src/rounds.rs):
+//!   actors roll out policy v; the discriminator service labels the rollout with the generator
+//!   reward of its current net and stores it; PPO updates to v+1; the discriminator trains
+//!   against v+1. Writes the policy, the reward net and checkpoints.
+//! - `stage2`: PPO from the airl-pick policy on r = w_env r_env + w_airl g_k(s) (the pick net
+//!   while the stage flag is 0, the place net after), clipped to +-reward_clip (eq. 3.6).
+//! - `eval`: deterministic episodes of the learned policy and of the expert on the same seeds.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use pnp_actor::config::{EpisodeMode, WorkcellConfig};
+use pnp_actor::demos::{DemoNoise, DemoRecorder};
+use pnp_actor::eval::{EvalReport, Tally};
+use pnp_actor::task::{StepInfo, ACT_DIM};
+use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
+use pnp_common::dataset::{DemoDataset, DemoPhase, Episode, Outcome};
+use pnp_common::runspec::{Phase, RunSpec, SyncMode};
+use pnp_common::ObsLayout;
+use pnp_discriminator::service::{AirlPhaseKind, DiscClient};
+use pnp_learner::buffer::RolloutBuffer;
+use pnp_learner::registry::{ppo_config, RunStore};
+use pnp_learner::{Ppo, UpdateStats};
+use pnp_proto::chunk::StepFlags;
+use pnp_proto::{LayoutHash, NetKind, RolloutChunk};
+use tch::{Device, Kind, Tensor};
+
+use super::actors::Actors;
+use super::inbox::Inbox;
+use super::progress::Progress;
+
+/// A PPO checkpoint every this many updates (and at the end of a phase and on stop).
+pub const CHECKPOINT_EVERY: u64 = 10;
+
+pub enum PhaseEnd {
+    Completed(serde_json::Value),
+    Stopped,
+}
+
+/// What every phase of one run works with.
+pub struct RunCtx<'a> {
+    pub store: &'a RunStore,
+    pub run_id: &'a str,
+    pub spec: &'a RunSpec,
+    pub layout: ObsLayout,
+    pub hash: LayoutHash,
+    pub actors: &'a Actors,
+    pub inbox: &'a Inbox,
+    pub stop: &'a dyn Fn() -> bool,
+    pub progress: &'a Progress,
+    pub disc_url: &'a str,
+    pub token: Option<String>,
+    /// Run-wide policy version: counts up across phases, so no actor mistakes an old blob.
+    pub policy_version: u64,
+    pub log: Option<pnp_telemetry::RunLog>,
+    pub metrics: &'a super::LearnerMetrics,
+}
+
+impl RunCtx<'_> {
+    fn env_config(&self, phase: Phase) -> anyhow::Result<WorkcellConfig> {
+        let mut cfg = WorkcellConfig::scenario(self.spec.scenario.of(phase)).with_context(|| format!("scenario of phase {}", phase.as_str()))?;
+        cfg.task.obs_layout = self.layout.name.clone();
+        cfg.task.episode_mode = match phase {
+            Phase::Demos | Phase::AirlPick | Phase::AirlPlace => EpisodeMode::FixedHorizon,
+            Phase::Stage2 | Phase::Eval => EpisodeMode::TerminateOnSuccess,
+        };
+        Ok(cfg)
+    }
+
+    fn assignment(&self, phase: Phase, cfg: &WorkcellConfig, work: Work) -> Assignment {
+        Assignment {
+            run_id: self.run_id.to_string(),
+            phase,
+            epoch: 0,
+            layout: self.layout.name.clone(),
+            layout_hash: self.layout.hash(),
+            env_config: serde_json::to_value(cfg).expect("config serializes"),
+            work,
+        }
+    }
+
+    /// Where a phase's artifacts are: this run, or the `from_run` chain.
+    fn source_of(&self, phase: Phase) -> anyhow::Result<String> {
+        Ok(self.store.registry.phase_source(self.run_id, phase)?.id)
+    }
+
+    fn load(&self, phase: Phase, name: &str) -> anyhow::Result<Vec<u8>> {
+        let src = self.source_of(phase)?;
+        Ok(self.store.load(&src, name)?)
+    }
+
+    fn has(&self, name: &str) -> anyhow::Result<bool> {
+        Ok(self.store.artifacts.manifest(self.run_id)?.get(name).is_some())
+    }
+
+    fn scalars(&mut self, phase: Phase, step: i64, values: &[(&str, f64)]) {
+        if let Some(log) = &mut self.log {
+            let tagged: Vec<(String, f64)> = values.iter().map(|(k, v)| (format!("{}/{k}", phase.as_str()), *v)).collect();
+            let refs: Vec<(&str, f64)> = tagged.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+            if let Err(e) = log.scalars(step, &refs).and_then(|_| log.flush()) {
+                tracing::warn!(error = %e, "writing the run's scalars");
+            }
+        }
+    }
+
+    fn policy_blob(&mut self, ppo: &Ppo) -> anyhow::Result<Vec<u8>> {
+        self.policy_version += 1;
+        Ok(pnp_proto::weights::encode(NetKind::Policy, self.hash, self.policy_version, &ppo.encode_nets(&self.layout)?)?)
+    }
+}
+
+pub fn run_phase(ctx: &mut RunCtx, phase: Phase) -> anyhow::Result<PhaseEnd> {
+    match phase {
+        Phase::Demos => demos(ctx),
+        Phase::AirlPick => airl(ctx, AirlPhaseKind::Pick),
+        Phase::AirlPlace => airl(ctx, AirlPhaseKind::Place),
+        Phase::Stage2 => stage2(ctx),
+        Phase::Eval => eval(ctx),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// demos
+
+fn demos(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
+    let cfg = ctx.env_config(Phase::Demos)?;
+    let seed = ctx.spec.seeds.of(Phase::Demos);
+    let mut summary = serde_json::Map::new();
+    for (dp, n, offset) in [(DemoPhase::Pick, ctx.spec.demos.pick_episodes, 0u64), (DemoPhase::Place, ctx.spec.demos.place_episodes, 1 << 32)] {
+        let name = format!("demos/{}.safetensors", dp.as_str());
+        if ctx.has(&name)? {
+            continue;
+        }
+        let seed = seed.wrapping_add(offset);
+        let n = n as u64;
+        ctx.actors.assign(ctx.assignment(Phase::Demos, &cfg, Work::Expert { demo_phase: dp, seed, episodes: n }), n);
+        let Some(chunks) = collect_episodes(ctx, n, &format!("demos {}", dp.as_str()))? else { return Ok(PhaseEnd::Stopped) };
+        let rec = DemoRecorder::new(cfg.clone(), dp, DemoNoise::default())?;
+        let mut data = DemoDataset::new(rec.meta(seed))?;
+        let (d, horizon) = (ctx.layout.dim(), rec.horizon());
+        let (mut succ, mut total) = (0, 0);
+        for (i, c) in chunks.iter().enumerate() {
+            let t = c.rewards.len();
+            if t != horizon {
+                bail!("demonstration {i} has {t} steps, the horizon is {horizon}");
+            }
+            let mut obs = c.obs.clone();
+            obs.extend_from_slice(&c.next_obs[(t - 1) * d..]);
+            // The stage after the last step: the expert holds still over the final steps of a
+            // demonstration, so it equals the stage before it.
+            let mut stage = c.stage.clone();
+            stage.push(*c.stage.last().expect("steps"));
+            let last = StepFlags(*c.flags.last().expect("steps"));
+            let outcome = Outcome { picked: last.has(StepFlags::PICKED), placed: last.has(StepFlags::PLACED), seated: last.has(StepFlags::SEATED) };
+            succ += match dp {
+                DemoPhase::Pick => outcome.picked,
+                DemoPhase::Place => outcome.seated,
+            } as u32;
+            total += 1;
+            data.push_episode(Episode { seed: seed.wrapping_add(i as u64), obs: &obs, acts: &c.actions, rewards: &c.rewards, stage: &stage, terminated: false, outcome })?;
+        }
+        ctx.store.save(ctx.run_id, Some(Phase::Demos), &name, &data.to_bytes())?;
+        summary.insert(format!("{}_episodes", dp.as_str()), total.into());
+        summary.insert(format!("{}_success", dp.as_str()), (succ as f64 / total.max(1) as f64).into());
+        tracing::info!(run = ctx.run_id, file = %name, episodes = total, "demonstrations saved");
+    }
+    Ok(PhaseEnd::Completed(summary.into()))
+}
+
+/// Episode chunks 0..n in index order, or `None` when the run was asked to stop.
+fn collect_episodes(ctx: &RunCtx, n: u64, what: &str) -> anyhow::Result<Option<Vec<RolloutChunk>>> {
+    let mut got: Vec<Option<RolloutChunk>> = vec![None; n as usize];
+    let mut done = 0u64;
+    let mut last_sweep = Instant::now();
+    while done < n {
+        if (ctx.stop)() {
+            return Ok(None);
+        }
+        if let Some(c) = ctx.inbox.recv(Duration::from_millis(100)) {
+            let i = c.meta.sequence;
+            if i < n && got[i as usize].is_none() && ctx.actors.episode_done(i) {
+                got[i as usize] = Some(c);
+                done += 1;
+                ctx.progress.episodes(what, done, n);
+            } else {
+                ctx.metrics.dropped_chunks.inc_by("duplicate_episode", 1);
+            }
+        }
+        if last_sweep.elapsed() > Duration::from_millis(250) {
+            ctx.actors.sweep();
+            last_sweep = Instant::now();
+        }
+    }
+    Ok(Some(got.into_iter().map(|c| c.expect("all done")).collect()))
+}
+
+// ---------------------------------------------------------------------------------------------
+// PPO phases: the round loop shared by AIRL and stage 2
+
+/// How a phase labels a rollout's rewards and what it does after each PPO update.
+trait Rewards {
+    /// Per chunk, one reward per step.
+    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Vec<Vec<f32>>>;
+    /// After the update that produced `policy_blob`; returns diagnostics to log.
+    fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>>;
+}
+
+struct Training<'p> {
+    phase: Phase,
+    total: u64,
+    start: Start,
+    init: Option<&'p dyn Fn(&mut Ppo) -> anyhow::Result<()>>,
+}
+
+fn checkpoint_prefix(phase: Phase) -> String {
+    format!("{}/ppo-", phase.as_str())
+}
+
+/// Runs PPO rounds through the actors until `total` steps; resumes from the phase's newest
+/// checkpoint. Returns the trained agent, or `None` when stopped (after a checkpoint).
+fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> anyhow::Result<Option<(Ppo, serde_json::Value)>> {
+    let phase = t.phase;
+    let cfg = ppo_config(ctx.spec);
+    cfg.validate().map_err(|e| anyhow::anyhow!("PPO config: {e}"))?;
+    if cfg.normalize_obs || cfg.normalize_reward {
+        bail!("`ppo.normalize_obs` and `ppo.normalize_reward` are not supported by the service yet (actors would need the statistics)");
+    }
+    let prefix = checkpoint_prefix(phase);
+    let mut ppo = match ctx.store.artifacts.manifest(ctx.run_id)?.latest(&prefix) {
+        Some(e) => {
+            let bytes = ctx.store.load(ctx.run_id, &e.name)?;
+            let ppo = Ppo::load_checkpoint_bytes(Path::new(&e.name), &bytes, &ctx.layout, Device::Cpu)?;
+            tracing::info!(run = ctx.run_id, checkpoint = %e.name, steps = ppo.counters.num_timesteps, "resuming from checkpoint");
+            ppo
+        }
+        None => {
+            let mut ppo = Ppo::new(cfg.clone(), ctx.layout.dim(), ACT_DIM, ctx.spec.seeds.of(phase), t.total, Device::Cpu)?;
+            if let Some(init) = t.init {
+                init(&mut ppo)?;
+            }
+            ppo
+        }
+    };
+    let env = ctx.env_config(phase)?;
+    let k = ctx.spec.cluster.workcells_per_actor as u32;
+    let sync = ctx.spec.cluster.mode == SyncMode::Sync;
+    let max_lag = if sync { 0 } else { ctx.spec.cluster.max_policy_lag.unwrap_or(1) };
+    let work = Work::Train { seed: ctx.spec.seeds.of(phase), rollout_steps: cfg.num_steps as u32, workcells: k, sync, start: t.start };
+    ctx.actors.assign(ctx.assignment(phase, &env, work), 0);
+    let mut blob = ctx.policy_blob(&ppo)?;
+    publish(ctx, &blob)?;
+    let mut last: Option<UpdateStats> = None;
+    let (mut episodes, mut successes) = (0u64, 0u64);
+    let t0 = Instant::now();
+    let steps0 = ppo.counters.num_timesteps;
+    while ppo.counters.num_timesteps < t.total {
+        let Some(chunks) = gather_round(ctx, cfg.num_envs, cfg.num_steps, max_lag)? else {
+            save_checkpoint(ctx, phase, &ppo)?;
+            return Ok(None);
+        };
+        for c in &chunks {
+            for (i, f) in c.flags.iter().enumerate() {
+                let f = StepFlags(*f);
+                if f.has(StepFlags::TERMINATED) || f.has(StepFlags::TRUNCATED) {
+                    episodes += 1;
+                    successes += match phase {
+                        Phase::AirlPick => f.has(StepFlags::PICKED),
+                        _ => f.has(StepFlags::SEATED),
+                    } as u64;
+                }
+                let _ = i;
+            }
+        }
+        let labels = rewards.label(ctx, &chunks, &blob)?;
+        let mut buf = assemble(&ppo, &chunks, &labels);
+        ppo.counters.num_timesteps += buf.len() as u64;
+        ppo.compute_advantages(&mut buf);
+        let envs_cfg = ppo.config.num_envs;
+        ppo.config.num_envs = buf.num_envs;
+        let stats = ppo.update(&buf);
+        ppo.config.num_envs = envs_cfg;
+        blob = ctx.policy_blob(&ppo)?;
+        publish(ctx, &blob)?;
+        let mut diag = rewards.after_update(ctx, &blob)?;
+        let lag = chunks.iter().map(|c| (ctx.policy_version - 1).saturating_sub(c.meta.policy_version) as f64).sum::<f64>() / chunks.len() as f64;
+        let sps = (ppo.counters.num_timesteps - steps0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+        diag.extend([
+            ("policy_loss".into(), stats.policy_loss),
+            ("value_loss".into(), stats.value_loss),
+            ("entropy".into(), stats.entropy),
+            ("approx_kl".into(), stats.approx_kl),
+            ("clip_fraction".into(), stats.clip_fraction),
+            ("explained_variance".into(), stats.explained_variance),
+            ("mean_env_reward".into(), chunks.iter().flat_map(|c| c.rewards.iter()).map(|r| *r as f64).sum::<f64>() / buf.len() as f64),
+            ("mean_labelled_reward".into(), labels.iter().flatten().map(|r| *r as f64).sum::<f64>() / buf.len() as f64),
+            ("success_rate".into(), if episodes == 0 { f64::NAN } else { successes as f64 / episodes as f64 }),
+            ("env_steps_per_s".into(), sps),
+            ("policy_lag".into(), lag),
+        ]);
+        let refs: Vec<(&str, f64)> = diag.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        ctx.scalars(phase, ppo.counters.num_timesteps as i64, &refs);
+        ctx.metrics.observe_update(&diag, ctx.policy_version);
+        ctx.progress.update(phase, ppo.counters.num_timesteps, ppo.counters.num_updates, ctx.policy_version, sps, lag, &diag);
+        last = Some(stats);
+        if ppo.counters.num_updates % CHECKPOINT_EVERY == 0 {
+            save_checkpoint(ctx, phase, &ppo)?;
+        }
+        if (ctx.stop)() {
+            save_checkpoint(ctx, phase, &ppo)?;
+            return Ok(None);
+        }
+    }
+    save_checkpoint(ctx, phase, &ppo)?;
+    ctx.store.save(ctx.run_id, Some(phase), &format!("{}/policy.pt", phase.as_str()), &ppo.encode_nets(&ctx.layout)?)?;
+    let summary = serde_json::json!({
+        "env_steps": ppo.counters.num_timesteps,
+        "updates": ppo.counters.num_updates,
+        "policy_version": ctx.policy_version,
+        "episodes": episodes,
+        "success_rate": if episodes == 0 { serde_json::Value::Null } else { (successes as f64 / episodes as f64).into() },
+        "last_update": last,
+    });
+    Ok(Some((ppo, summary)))
+}
+
+fn publish(ctx: &RunCtx, blob: &[u8]) -> anyhow::Result<()> {
+    ctx.inbox.publish_weights(blob)?;
+    ctx.actors.set_latest_policy(ctx.policy_version);
+    Ok(())
+}
+
+fn save_checkpoint(ctx: &RunCtx, phase: Phase, ppo: &Ppo) -> anyhow::Result<()> {
+    let name = format!("{}{:06}.ckpt", checkpoint_prefix(phase), ppo.counters.num_updates);
+    if ctx.has(&name)? {
+        return Ok(());
+    }
+    ctx.store.save(ctx.run_id, Some(phase), &name, &ppo.checkpoint_bytes(&ctx.layout)?)?;
+    Ok(())
+}
+
+/// One round's chunks: in sync mode one per workcell of every live actor, all of the current
+/// policy version; in async mode `num_envs` chunks at most `max_lag` versions old. Stale chunks
+/// are dropped and counted. Sorted by (actor, workcell) so one actor gives the same buffer
+/// every time. `None` when the run is asked to stop.
+fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64) -> anyhow::Result<Option<Vec<RolloutChunk>>> {
+    let current = ctx.policy_version;
+    let k = ctx.spec.cluster.workcells_per_actor;
+    let mut got: std::collections::BTreeMap<(u32, u32), RolloutChunk> = Default::default();
+    let mut last_sweep = Instant::now();
+    let mut live = ctx.actors.sweep();
+    loop {
+        if (ctx.stop)() {
+            return Ok(None);
+        }
+        let complete = if max_lag == 0 {
+            !live.is_empty() && live.iter().all(|a| (0..k as u32).all(|j| got.contains_key(&(*a, j))))
+        } else {
+            got.len() >= num_envs
+        };
+        if complete {
+            let mut chunks: Vec<RolloutChunk> = got.into_values().collect();
+            if max_lag == 0 {
+                chunks.retain(|c| live.contains(&c.meta.actor_id));
+            }
+            chunks.truncate(num_envs.max(chunks.len().min(num_envs)));
+            return Ok(Some(chunks));
+        }
+        if let Some(c) = ctx.inbox.recv(Duration::from_millis(50)) {
+            let stale = c.meta.policy_version + max_lag < current || c.meta.policy_version > current;
+            if c.rewards.len() != steps {
+                ctx.metrics.dropped_chunks.inc_by("wrong_length", 1);
+            } else if stale {
+                ctx.metrics.dropped_chunks.inc_by("stale", 1);
+            } else {
+                got.insert((c.meta.actor_id, c.meta.env_index), c);
+            }
+        }
+        if last_sweep.elapsed() > Duration::from_millis(250) {
+            live = ctx.actors.sweep();
+            last_sweep = Instant::now();
+        }
+    }
+}
+
+/// A time-major rollout buffer from per-workcell chunks, with the learner's value estimates and
+/// the chunks' behaviour log-probabilities.
+fn assemble(ppo: &Ppo, chunks: &[RolloutChunk], rewards: &[Vec<f32>]) -> RolloutBuffer {
+    let (e, t, d, a) = (chunks.len(), chunks[0].rewards.len(), ppo.obs_dim(), ppo.act_dim());
+    let mut buf = RolloutBuffer::new(t, e, d, a);
+    let values: Vec<Vec<f32>> = chunks.iter().map(|c| ppo.predict_values(&c.obs)).collect();
+    for s in 0..t {
+        let cat = |f: &dyn Fn(&RolloutChunk) -> &[f32], w: usize| -> Vec<f32> { chunks.iter().flat_map(|c| f(c)[s * w..(s + 1) * w].to_vec()).collect() };
+        let obs = cat(&|c| &c.obs, d);
+        let next = cat(&|c| &c.next_obs, d);
+        let act = cat(&|c| &c.actions, a);
+        let lp: Vec<f32> = chunks.iter().map(|c| c.log_probs[s]).collect();
+        let v: Vec<f32> = values.iter().map(|v| v[s]).collect();
+        let r: Vec<f32> = rewards.iter().map(|r| r[s]).collect();
+        let term: Vec<bool> = chunks.iter().map(|c| StepFlags(c.flags[s]).has(StepFlags::TERMINATED)).collect();
+        let trunc: Vec<bool> = chunks.iter().map(|c| StepFlags(c.flags[s]).has(StepFlags::TRUNCATED)).collect();
+        buf.add(&obs, &act, &lp, &v, &r, &next, &term, &trunc);
+    }
+    // The environment rewards stay visible next to the labels.
+    for s in 0..t {
+        for (j, c) in chunks.iter().enumerate() {
+            buf.env_rewards[s * e + j] = c.rewards[s];
+        }
+    }
+    buf.last_obs = chunks.iter().flat_map(|c| c.next_obs[(t - 1) * d..].to_vec()).collect();
+    buf
+}
+
+// ---------------------------------------------------------------------------------------------
+// AIRL
+
+struct AirlRewards {
+    disc: DiscClient,
+    kind: AirlPhaseKind,
+    reward_net_version: u64,
+}
+
+impl Rewards for AirlRewards {
+    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
+        let encoded = chunks.iter().map(|c| c.encode()).collect::<Result<Vec<_>, _>>()?;
+        let r = retry(ctx, "pushing generator samples", || self.disc.push_samples(ctx.run_id, self.kind, policy_blob, &encoded))?;
+        if r.refused > 0 {
+            bail!("the discriminator refused {} of {} chunks", r.refused, chunks.len());
+        }
+        let t = chunks[0].rewards.len();
+        if r.rewards.len() != t * chunks.len() {
+            bail!("the discriminator returned {} rewards for {} steps", r.rewards.len(), t * chunks.len());
+        }
+        Ok(r.rewards.chunks(t).map(|c| c.to_vec()).collect())
+    }
+
+    fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>> {
+        let r = retry(ctx, "training the discriminator", || self.disc.train(ctx.run_id, self.kind, policy_blob))?;
+        self.reward_net_version = r.version;
+        let mut out: Vec<(String, f64)> = r.stats.into_iter().map(|(k, v)| (format!("disc/{k}"), v)).collect();
+        out.push(("reward_net_version".into(), r.version as f64));
+        Ok(out)
+    }
+}
+
+/// Calls the discriminator until it answers (it may be restarting), unless the run stops.
+fn retry<T>(ctx: &RunCtx, what: &str, mut f: impl FnMut() -> anyhow::Result<T>) -> anyhow::Result<T> {
+    let mut wait = Duration::from_millis(200);
+    let t0 = Instant::now();
+    loop {
+        match f() {
+            Ok(v) => return Ok(v),
+            Err(e) if t0.elapsed() < Duration::from_secs(300) && !(ctx.stop)() && is_unavailable(&e) => {
+                tracing::warn!(error = format!("{e:#}"), "{what}: the discriminator is not answering; retrying");
+                std::thread::sleep(wait);
+                wait = (wait * 2).min(Duration::from_secs(3));
+            }
+            Err(e) => return Err(e.context(what.to_string())),
+        }
+    }
+}
+
+fn is_unavailable(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.downcast_ref::<tonic::Status>().is_some_and(|s| matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Unknown | tonic::Code::Cancelled)))
+        || format!("{e:#}").contains("transport error")
+        || format!("{e:#}").contains("connect")
+}
+
+fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
+    let (phase, demo_name, total, start) = match kind {
+        AirlPhaseKind::Pick => (Phase::AirlPick, "demos/pick.safetensors", ctx.spec.airl.total_timesteps_pick, Start::Home),
+        AirlPhaseKind::Place => (Phase::AirlPlace, "demos/place.safetensors", ctx.spec.airl.total_timesteps_place, Start::Holding),
+    };
+    let demos = ctx.load(Phase::Demos, demo_name)?;
+    let mut disc = DiscClient::connect(ctx.disc_url, ctx.token.clone()).context("connecting to the discriminator service")?;
+    let seed = ctx.spec.seeds.of(phase);
+    let info = retry(ctx, "opening the discriminator phase", || disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, &demos))?;
+    tracing::info!(run = ctx.run_id, phase = phase.as_str(), resumed = info.resumed, "discriminator phase open");
+    let mut rewards = AirlRewards { disc, kind, reward_net_version: 0 };
+    let Some((_, mut summary)) = train_rounds(ctx, Training { phase, total, start, init: None }, &mut rewards)? else { return Ok(PhaseEnd::Stopped) };
+    let (version, blob) = retry(ctx, "fetching the reward net", || rewards.disc.reward_net(ctx.run_id, kind))?.context("the discriminator has no trained reward net")?;
+    let view = pnp_proto::WeightBlobView::decode(&blob, &pnp_proto::WeightExpect { kind: reward_kind(kind), layout_hash: ctx.hash, max_bytes: pnp_proto::weights::DEFAULT_MAX_WEIGHT_BYTES })?;
+    ctx.store.save(ctx.run_id, Some(phase), &format!("{}/reward-net.safetensors", phase.as_str()), view.payload)?;
+    summary["reward_net_version"] = version.into();
+    Ok(PhaseEnd::Completed(summary))
+}
+
+fn reward_kind(kind: AirlPhaseKind) -> NetKind {
+    match kind {
+        AirlPhaseKind::Pick => NetKind::RewardPick,
+        AirlPhaseKind::Place => NetKind::RewardPlace,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// stage 2
+
+struct Stage2Rewards {
+    pick: (tch::nn::VarStore, pnp_common::nets::RewardNet),
+    place: (tch::nn::VarStore, pnp_common::nets::RewardNet),
+}
+
+impl Rewards for Stage2Rewards {
+    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], _: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
+        let s2 = &ctx.spec.stage2;
+        let d = ctx.layout.dim();
+        Ok(chunks
+            .iter()
+            .map(|c| {
+                let t = c.rewards.len();
+                let obs = Tensor::from_slice(&c.obs).view([t as i64, d as i64]).to_kind(Kind::Float);
+                let act = Tensor::from_slice(&c.actions).view([t as i64, ACT_DIM as i64]).clamp(-1.0, 1.0);
+                let g = |n: &pnp_common::nets::RewardNet| -> Vec<f32> { tch::no_grad(|| Vec::<f32>::try_from(n.g(&obs, &act).flatten(0, -1)).expect("f32")) };
+                let (gp, gl) = (g(&self.pick.1), g(&self.place.1));
+                (0..t)
+                    .map(|i| {
+                        let airl = if c.stage[i] == 0 { s2.w_airl_pick * gp[i] as f64 } else { s2.w_airl_place * gl[i] as f64 };
+                        let r = s2.w_env * c.rewards[i] as f64 + airl;
+                        let r = match s2.reward_clip {
+                            Some(m) => r.clamp(-m, m),
+                            None => r,
+                        };
+                        r as f32
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+
+    fn after_update(&mut self, _: &RunCtx, _: &[u8]) -> anyhow::Result<Vec<(String, f64)>> {
+        Ok(Vec::new())
+    }
+}
+
+fn stage2(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
+    let load_net = |ctx: &RunCtx, phase: Phase| -> anyhow::Result<_> {
+        let name = format!("{}/reward-net.safetensors", phase.as_str());
+        let bytes = ctx.load(phase, &name)?;
+        Ok(pnp_common::nets::load_reward_net_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?)
+    };
+    let mut rewards = Stage2Rewards { pick: load_net(ctx, Phase::AirlPick)?, place: load_net(ctx, Phase::AirlPlace)? };
+    let init_bytes = ctx.load(Phase::AirlPick, "airl-pick/policy.pt")?;
+    let layout = ctx.layout.clone();
+    let init = move |ppo: &mut Ppo| ppo.load_nets_bytes(Path::new("airl-pick/policy.pt"), &init_bytes, &layout);
+    let total = ctx.spec.stage2.total_timesteps;
+    match train_rounds(ctx, Training { phase: Phase::Stage2, total, start: Start::Home, init: Some(&init) }, &mut rewards)? {
+        Some((_, summary)) => Ok(PhaseEnd::Completed(summary)),
+        None => Ok(PhaseEnd::Stopped),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// eval
+
+fn eval(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
+    let cfg = ctx.env_config(Phase::Eval)?;
+    let n = ctx.spec.eval.episodes as u64;
+    let seed = ctx.spec.seeds.of(Phase::Eval);
+    // The newest learned policy: stage 2's, else stage 1's pick policy.
+    let (src_phase, name) = if ctx.source_of(Phase::Stage2).is_ok() { (Phase::Stage2, "stage2/policy.pt") } else { (Phase::AirlPick, "airl-pick/policy.pt") };
+    let nets = ctx.load(src_phase, name).with_context(|| format!("the policy to evaluate ({name})"))?;
+    ctx.policy_version += 1;
+    let blob = pnp_proto::weights::encode(NetKind::Policy, ctx.hash, ctx.policy_version, &nets)?;
+    publish(ctx, &blob)?;
+    let mut reports: Vec<EvalReport> = Vec::new();
+    let who: &[EvalPolicy] = if ctx.spec.eval.expert { &[EvalPolicy::Learned, EvalPolicy::Expert] } else { &[EvalPolicy::Learned] };
+    for &p in who {
+        let t0 = Instant::now();
+        ctx.actors.assign(ctx.assignment(Phase::Eval, &cfg, Work::Eval { policy: p, seed, episodes: n }), n);
+        let label = match p {
+            EvalPolicy::Learned => "learned",
+            EvalPolicy::Expert => "expert",
+        };
+        let Some(chunks) = collect_episodes(ctx, n, &format!("eval {label}"))? else { return Ok(PhaseEnd::Stopped) };
+        let mut tally = Tally::default();
+        for c in &chunks {
+            tally.add(&episode_info(c));
+        }
+        let r = tally.report(&format!("{label} ({name})"), &cfg.scenario, seed, t0.elapsed().as_secs_f64());
+        tracing::info!(run = ctx.run_id, policy = label, pick = r.pick, place = r.place, seated = r.seated, "evaluation");
+        reports.push(r);
+    }
+    let report = serde_json::json!({ "learned": reports[0], "expert": reports.get(1) });
+    ctx.store.save(ctx.run_id, Some(Phase::Eval), "eval/report.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
+    Ok(PhaseEnd::Completed(report))
+}
+
+/// An evaluation episode's outcome from its chunk.
+fn episode_info(c: &RolloutChunk) -> StepInfo {
+    let last = StepFlags(*c.flags.last().unwrap_or(&0));
+    let count = |bit| c.flags.iter().filter(|f| StepFlags(**f).has(bit)).count() as u32;
+    StepInfo {
+        picked: last.has(StepFlags::PICKED),
+        placed: last.has(StepFlags::PLACED),
+        seated: Some(last.has(StepFlags::SEATED)),
+        episode_steps: c.rewards.len() as u32,
+        safety_violations: count(StepFlags::SAFETY_VIOLATION),
+        grip_failures: count(StepFlags::GRIP_FAILURE),
+        ..Default::default()
+    }
+}
