@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// How far below the arm's tool-down reach the expert keeps its high waypoints.
-const REACH_MARGIN_M: f64 = 0.05;
+pub(crate) const REACH_MARGIN_M: f64 = 0.05;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

@@ -408,6 +408,8 @@ impl Ppo {
             m
         };
         let secs = start.elapsed().as_secs_f64();
+        self.counters.num_updates += 1;
+        self.counters.policy_version += 1;
         UpdateStats {
             policy_loss: means[0],
             value_loss: means[1],

@@ -167,7 +167,12 @@ impl PnpEnv {
                 StartState::Free { flange: h.into(), phi: 0.0 }
             }
             EpisodeStart::Holding => {
-                let f = Vector3::new(pick_target.x, pick_target.y, crate::expert::ExpertConfig::default().above_pick_z_m) + o;
+                let mut f = Vector3::new(pick_target.x, pick_target.y, crate::expert::ExpertConfig::default().above_pick_z_m) + o;
+                // As the expert's high waypoints: kept below the arm's tool-down reach there
+                // (over the far corner column a raised start is out of reach).
+                if let Some(top) = self.cell.arm().max_tool_down_height_m(f.x, f.y, 0.0, pick_target.z) {
+                    f.z = f.z.min(top - crate::expert::REACH_MARGIN_M);
+                }
                 StartState::Holding { flange: f.into(), phi: 0.0 }
             }
         };

@@ -580,7 +580,8 @@ fn eval(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
         for c in &chunks {
             tally.add(&episode_info(c));
         }
-        let r = tally.report(&format!("{label} ({name})"), &cfg.scenario, seed, t0.elapsed().as_secs_f64());
+        let who = if p == EvalPolicy::Learned { format!("learned ({name})") } else { "expert".to_string() };
+        let r = tally.report(&who, &cfg.scenario, seed, t0.elapsed().as_secs_f64());
         tracing::info!(run = ctx.run_id, policy = label, pick = r.pick, place = r.place, seated = r.seated, "evaluation");
         reports.push(r);
     }
