@@ -47,6 +47,9 @@ pub struct LearnerArgs {
     /// Seconds of silence after which an actor is dropped.
     #[arg(long, default_value_t = 5.0)]
     pub heartbeat_timeout_s: f64,
+    /// A PPO checkpoint every this many updates (and at each phase's end and on stop).
+    #[arg(long, default_value_t = 10)]
+    pub checkpoint_every: u64,
     #[command(flatten)]
     pub common: Common,
 }
@@ -153,6 +156,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
         metrics_listen: a.common.metrics_listen,
         start: a.start,
         heartbeat_timeout: Duration::from_secs_f64(a.heartbeat_timeout_s.max(0.2)),
+        checkpoint_every: a.checkpoint_every,
     };
     pnp_cluster::learner::run(&opts, stop_flag()?)
 }

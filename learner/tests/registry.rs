@@ -270,6 +270,20 @@ fn an_interrupted_write_leaves_the_saved_artifacts_intact() {
     let manifest = store.artifacts.manifest(&id).unwrap();
     assert_eq!(manifest.latest("ckpt/ppo-").unwrap().name, "ckpt/ppo-000003.bin");
     assert!(manifest.latest("airl-pick/").is_none());
+
+    // 4. The same crash, found by a restarted learner: `reconcile` records what the manifest
+    // committed (bytes checked first), with its phase from the name.
+    store.artifacts.write(&id, "airl-pick/ppo-000004.ckpt", b"fourth").unwrap();
+    assert!(matches!(store.load(&id, "airl-pick/ppo-000004.ckpt").unwrap_err(), StoreError::Unrecorded { .. }));
+    assert_eq!(store.reconcile(&id).unwrap(), vec!["airl-pick/ppo-000004.ckpt".to_string()]);
+    assert_eq!(store.load(&id, "airl-pick/ppo-000004.ckpt").unwrap(), b"fourth");
+    assert_eq!(store.registry.artifact(&id, "airl-pick/ppo-000004.ckpt").unwrap().unwrap().phase, Some(Phase::AirlPick));
+    assert!(store.reconcile(&id).unwrap().is_empty(), "nothing left to record");
+    // A committed file damaged before the reconcile is refused, not recorded.
+    store.artifacts.write(&id, "airl-pick/ppo-000005.ckpt", b"fifth").unwrap();
+    std::fs::write(store.artifacts.path_of(&id, "airl-pick/ppo-000005.ckpt"), b"fifty").unwrap();
+    assert!(store.reconcile(&id).is_err());
+    assert!(store.registry.artifact(&id, "airl-pick/ppo-000005.ckpt").unwrap().is_none());
 }
 
 const CHILD_ROOT: &str = "PNP_REGISTRY_TEST_CHILD_ROOT";

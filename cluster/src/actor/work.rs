@@ -144,7 +144,10 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
     while !ctx.over() {
         // Sync: a new version for every round (exact on-policy). Async: the newest at hand.
         let have = policy.as_ref().map_or(0, |p| p.version);
+        let t_wait = std::time::Instant::now();
         let newer = if sync || policy.is_none() { wait_policy(ctx, end, have)? } else { newest_policy(ctx, end, have)? };
+        let wait_s = t_wait.elapsed().as_secs_f64();
+        let t_roll = std::time::Instant::now();
         match newer {
             Some(p) => policy = Some(p),
             None if sync || policy.is_none() => return Ok(()),
@@ -172,9 +175,12 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
                 return Ok(());
             }
         }
+        let roll_s = t_roll.elapsed().as_secs_f64();
+        let t_send = std::time::Instant::now();
         for (j, r) in rows.into_iter().enumerate() {
             send(ctx, end, r, j as u32, round, p.version)?;
         }
+        tracing::debug!(round, wait_s, roll_s, send_s = t_send.elapsed().as_secs_f64(), "round");
         round += 1;
     }
     Ok(())

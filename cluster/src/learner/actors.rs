@@ -85,10 +85,6 @@ impl Actors {
         i < s.pool.total && s.pool.done.insert(i)
     }
 
-    pub fn episodes_done(&self) -> u64 {
-        self.state.lock().unwrap().pool.done.len() as u64
-    }
-
     /// Drops actors silent for longer than the heartbeat timeout and returns their episodes
     /// to the pool. Returns the ids still alive on the current epoch.
     pub fn sweep(&self) -> Vec<u32> {
@@ -115,10 +111,6 @@ impl Actors {
 
     pub fn live(&self) -> usize {
         self.state.lock().unwrap().actors.len()
-    }
-
-    pub fn env_steps(&self) -> u64 {
-        self.state.lock().unwrap().actors.values().map(|a| a.env_steps).sum()
     }
 }
 

@@ -3,9 +3,9 @@
 //! each phase through the actors and the discriminator service (`phases`). Stop is graceful:
 //! the update in hand finishes, a checkpoint is written, the actors are released.
 
-mod actors;
+pub(crate) mod actors;
 pub mod control;
-mod inbox;
+pub(crate) mod inbox;
 mod phases;
 mod progress;
 
@@ -38,6 +38,8 @@ pub struct LearnerOptions {
     /// A run spec (preset or path) to start at boot when the registry holds no run yet.
     pub start: Option<String>,
     pub heartbeat_timeout: Duration,
+    /// A PPO checkpoint every this many updates.
+    pub checkpoint_every: u64,
 }
 
 /// Prometheus metrics of the learner.
@@ -48,6 +50,7 @@ pub struct LearnerMetrics {
     pub policy_version: pnp_telemetry::Gauge,
     pub diag: pnp_telemetry::GaugeFamily,
     pub live_actors: pnp_telemetry::Gauge,
+    pub dropped_actors: pnp_telemetry::Gauge,
     pub refused_chunks: pnp_telemetry::GaugeFamily,
 }
 
@@ -60,8 +63,18 @@ impl LearnerMetrics {
             policy_version: m.gauge("learner_policy_version", "newest policy version published"),
             diag: m.gauge_family("learner_update", "diagnostics of the last update (PPO, discriminator, speed, policy lag)", "name"),
             live_actors: m.gauge("learner_live_actors", "actors heard from within the heartbeat timeout"),
+            dropped_actors: m.gauge("learner_dropped_actors", "actors dropped after a heartbeat timeout, since start"),
             refused_chunks: m.gauge_family("learner_refused_chunks", "chunks refused at the transport boundary, by kind", "kind"),
             m,
+        }
+    }
+
+    /// Actors alive and dropped, chunks refused at the transports (by kind).
+    pub(crate) fn observe_actors(&self, actors: &Actors, inbox: &inbox::Inbox) {
+        self.live_actors.set(actors.live() as f64);
+        self.dropped_actors.set(actors.dropped() as f64);
+        for (kind, n) in inbox.refused().refused_by_kind {
+            self.refused_chunks.set(&kind, n as f64);
         }
     }
 
@@ -116,6 +129,10 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
         };
         let run = store.registry.claim_run(&id, &owner)?;
         tracing::info!(run = %run.id, attempt = run.attempts, "running");
+        // A crash may have committed artifacts the registry has not recorded yet.
+        for name in store.reconcile(&run.id)? {
+            tracing::info!(run = %run.id, artifact = %name, "recorded an artifact committed before a crash");
+        }
         if let Err(e) = execute(opts, &store, &run.id, &run.spec, &actors, &progress, &metrics, &stop) {
             let msg = format!("{e:#}");
             tracing::error!(run = %run.id, error = %msg, "run failed");
@@ -165,6 +182,7 @@ fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec
         policy_version,
         log,
         metrics,
+        checkpoint_every: opts.checkpoint_every.max(1),
     };
     for &phase in &spec.phases {
         let rec = store.registry.phase(run_id, phase)?;

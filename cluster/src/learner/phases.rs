@@ -34,8 +34,6 @@ use super::actors::Actors;
 use super::inbox::Inbox;
 use super::progress::Progress;
 
-/// A PPO checkpoint every this many updates (and at the end of a phase and on stop).
-pub const CHECKPOINT_EVERY: u64 = 10;
 
 pub enum PhaseEnd {
     Completed(serde_json::Value),
@@ -59,6 +57,8 @@ pub struct RunCtx<'a> {
     pub policy_version: u64,
     pub log: Option<pnp_telemetry::RunLog>,
     pub metrics: &'a super::LearnerMetrics,
+    /// A PPO checkpoint every this many updates (and at the end of a phase and on stop).
+    pub checkpoint_every: u64,
 }
 
 impl RunCtx<'_> {
@@ -257,8 +257,10 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     let mut last: Option<UpdateStats> = None;
     let (mut episodes, mut successes) = (0u64, 0u64);
     let t0 = Instant::now();
+    let mut busy_total = 0.0;
     let steps0 = ppo.counters.num_timesteps;
     while ppo.counters.num_timesteps < t.total {
+        let t_wait = Instant::now();
         let Some(chunks) = gather_round(ctx, cfg.num_envs, cfg.num_steps, max_lag)? else {
             save_checkpoint(ctx, phase, &ppo)?;
             return Ok(None);
@@ -276,7 +278,10 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
                 let _ = i;
             }
         }
+        let wait_s = t_wait.elapsed().as_secs_f64();
+        let t_busy = Instant::now();
         let labels = rewards.label(ctx, &chunks, &blob)?;
+        let label_s = t_busy.elapsed().as_secs_f64();
         let mut buf = assemble(&ppo, &chunks, &labels);
         ppo.counters.num_timesteps += buf.len() as u64;
         ppo.compute_advantages(&mut buf);
@@ -286,7 +291,10 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         ppo.config.num_envs = envs_cfg;
         blob = ctx.policy_blob(&ppo)?;
         publish(ctx, &blob)?;
+        let update_s = t_busy.elapsed().as_secs_f64() - label_s;
         let mut diag = rewards.after_update(ctx, &blob)?;
+        let busy_s = t_busy.elapsed().as_secs_f64();
+        busy_total += busy_s;
         let lag = chunks.iter().map(|c| (ctx.policy_version - 1).saturating_sub(c.meta.policy_version) as f64).sum::<f64>() / chunks.len() as f64;
         let sps = (ppo.counters.num_timesteps - steps0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
         diag.extend([
@@ -301,13 +309,20 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
             ("success_rate".into(), if episodes == 0 { f64::NAN } else { successes as f64 / episodes as f64 }),
             ("env_steps_per_s".into(), sps),
             ("policy_lag".into(), lag),
+            // Where a round's time goes: waiting for the actors' chunks, labelling rewards,
+            // the PPO update, the rest (discriminator training, publishing).
+            ("time/wait_s".into(), wait_s),
+            ("time/label_s".into(), label_s),
+            ("time/update_s".into(), update_s),
+            ("time/after_update_s".into(), busy_s - label_s - update_s),
+            ("learner_busy_fraction".into(), busy_total / t0.elapsed().as_secs_f64().max(1e-9)),
         ]);
         let refs: Vec<(&str, f64)> = diag.iter().map(|(k, v)| (k.as_str(), *v)).collect();
         ctx.scalars(phase, ppo.counters.num_timesteps as i64, &refs);
         ctx.metrics.observe_update(&diag, ctx.policy_version);
         ctx.progress.update(phase, ppo.counters.num_timesteps, ppo.counters.num_updates, ctx.policy_version, sps, lag, &diag);
         last = Some(stats);
-        if ppo.counters.num_updates % CHECKPOINT_EVERY == 0 {
+        if ppo.counters.num_updates % ctx.checkpoint_every == 0 {
             save_checkpoint(ctx, phase, &ppo)?;
         }
         if (ctx.stop)() {
@@ -383,6 +398,7 @@ fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64) -> an
         if last_sweep.elapsed() > Duration::from_millis(250) {
             live = ctx.actors.sweep();
             last_sweep = Instant::now();
+            ctx.metrics.observe_actors(ctx.actors, ctx.inbox);
         }
     }
 }
@@ -422,12 +438,37 @@ struct AirlRewards {
     disc: DiscClient,
     kind: AirlPhaseKind,
     reward_net_version: u64,
+    /// What OpenPhase needs, to reopen the phase on a restarted discriminator.
+    demos: Vec<u8>,
+    seed: u64,
+}
+
+impl AirlRewards {
+    /// Calls `f`; a discriminator that restarted (the phase is not open there any more) gets
+    /// the phase reopened, resuming from its checkpoint, and `f` is called again.
+    fn call<T>(&mut self, ctx: &RunCtx, what: &str, mut f: impl FnMut(&mut DiscClient) -> anyhow::Result<T>) -> anyhow::Result<T> {
+        match retry(ctx, what, || f(&mut self.disc)) {
+            Err(e) if not_open(&e) => {
+                tracing::warn!(run = ctx.run_id, "the discriminator lost the phase (restarted?); reopening it");
+                let (kind, seed, demos) = (self.kind, self.seed, &self.demos);
+                let info = retry(ctx, "reopening the discriminator phase", || self.disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, demos))?;
+                tracing::info!(resumed = info.resumed, reward_net_version = info.reward_net_version, "discriminator phase reopened");
+                retry(ctx, what, || f(&mut self.disc))
+            }
+            r => r,
+        }
+    }
+}
+
+fn not_open(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| c.downcast_ref::<pnp_discriminator::service::DiscClientError>().is_some_and(|d| d.code == tonic::Code::FailedPrecondition && d.message.contains("not open")))
 }
 
 impl Rewards for AirlRewards {
     fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
         let encoded = chunks.iter().map(|c| c.encode()).collect::<Result<Vec<_>, _>>()?;
-        let r = retry(ctx, "pushing generator samples", || self.disc.push_samples(ctx.run_id, self.kind, policy_blob, &encoded))?;
+        let kind = self.kind;
+        let r = self.call(ctx, "pushing generator samples", |d| d.push_samples(ctx.run_id, kind, policy_blob, &encoded))?;
         if r.refused > 0 {
             bail!("the discriminator refused {} of {} chunks", r.refused, chunks.len());
         }
@@ -439,7 +480,8 @@ impl Rewards for AirlRewards {
     }
 
     fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>> {
-        let r = retry(ctx, "training the discriminator", || self.disc.train(ctx.run_id, self.kind, policy_blob))?;
+        let kind = self.kind;
+        let r = self.call(ctx, "training the discriminator", |d| d.train(ctx.run_id, kind, policy_blob))?;
         self.reward_net_version = r.version;
         let mut out: Vec<(String, f64)> = r.stats.into_iter().map(|(k, v)| (format!("disc/{k}"), v)).collect();
         out.push(("reward_net_version".into(), r.version as f64));
@@ -465,9 +507,10 @@ fn retry<T>(ctx: &RunCtx, what: &str, mut f: impl FnMut() -> anyhow::Result<T>) 
 }
 
 fn is_unavailable(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| c.downcast_ref::<tonic::Status>().is_some_and(|s| matches!(s.code(), tonic::Code::Unavailable | tonic::Code::Unknown | tonic::Code::Cancelled)))
-        || format!("{e:#}").contains("transport error")
-        || format!("{e:#}").contains("connect")
+    let gone = |c: tonic::Code| matches!(c, tonic::Code::Unavailable | tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::DeadlineExceeded);
+    e.chain().any(|c| {
+        c.downcast_ref::<tonic::Status>().is_some_and(|s| gone(s.code())) || c.downcast_ref::<pnp_discriminator::service::DiscClientError>().is_some_and(|d| gone(d.code))
+    })
 }
 
 fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
@@ -480,9 +523,9 @@ fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
     let seed = ctx.spec.seeds.of(phase);
     let info = retry(ctx, "opening the discriminator phase", || disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, &demos))?;
     tracing::info!(run = ctx.run_id, phase = phase.as_str(), resumed = info.resumed, "discriminator phase open");
-    let mut rewards = AirlRewards { disc, kind, reward_net_version: 0 };
+    let mut rewards = AirlRewards { disc, kind, reward_net_version: 0, demos, seed };
     let Some((_, mut summary)) = train_rounds(ctx, Training { phase, total, start, init: None }, &mut rewards)? else { return Ok(PhaseEnd::Stopped) };
-    let (version, blob) = retry(ctx, "fetching the reward net", || rewards.disc.reward_net(ctx.run_id, kind))?.context("the discriminator has no trained reward net")?;
+    let (version, blob) = rewards.call(ctx, "fetching the reward net", |d| d.reward_net(ctx.run_id, kind))?.context("the discriminator has no trained reward net")?;
     let view = pnp_proto::WeightBlobView::decode(&blob, &pnp_proto::WeightExpect { kind: reward_kind(kind), layout_hash: ctx.hash, max_bytes: pnp_proto::weights::DEFAULT_MAX_WEIGHT_BYTES })?;
     ctx.store.save(ctx.run_id, Some(phase), &format!("{}/reward-net.safetensors", phase.as_str()), view.payload)?;
     summary["reward_net_version"] = version.into();

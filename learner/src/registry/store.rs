@@ -78,6 +78,24 @@ impl RunStore {
     }
 
     /// The spec a run was registered with, read back from its folder (checksummed).
+    /// Records in the registry every artifact the manifest committed but the registry missed
+    /// (a crash between the manifest's rename and the registry insert), after checking its
+    /// bytes against the manifest. The manifest is the commit point: nothing it holds is lost.
+    /// Returns the names recorded.
+    pub fn reconcile(&self, run_id: &str) -> Result<Vec<String>, StoreError> {
+        let mut recorded = Vec::new();
+        for entry in self.artifacts.manifest(run_id)?.entries() {
+            if self.registry.artifact(run_id, &entry.name)?.is_some() {
+                continue;
+            }
+            self.artifacts.read_checked(run_id, &entry.name, Some(&entry.sha256))?;
+            let phase = entry.name.split('/').next().and_then(|p| p.parse::<Phase>().ok());
+            self.registry.record_artifact(run_id, phase, &entry)?;
+            recorded.push(entry.name.clone());
+        }
+        Ok(recorded)
+    }
+
     pub fn load_spec(&self, run_id: &str) -> Result<RunSpec, StoreError> {
         let bytes = self.load(run_id, SPEC_ARTIFACT)?;
         let path = self.artifacts.path_of(run_id, SPEC_ARTIFACT);
