@@ -8,7 +8,7 @@ cargo build --release --bin pnp
 if [ "$#" -gt 0 ]; then
   exec target/release/pnp "$@"
 fi
-# Until the training pipeline lands, the main job is the expert's evaluation in every scenario.
-for scenario in smooth worn harsh; do
-  target/release/pnp eval --policy expert --scenario "$scenario" --episodes 200 --seed 1
-done
+# The whole training pipeline (demos, AIRL pick and place, stage 2, evaluation) with the default
+# run spec (assets/runs/small.toml) on an embedded single-host cluster: the discriminator, the
+# learner and one actor as processes, iceoryx2 between them. Runs and logs go to runs/.
+exec target/release/pnp train small --runs runs

@@ -91,6 +91,15 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// End-to-end training speed of the embedded cluster with 1 and 2 actors, sync and async,
+    /// against one workcell's raw speed; learner busy fraction, policy lag.
+    Cluster {
+        /// PPO rounds of 2048 steps per workcell for each configuration.
+        #[arg(long, default_value_t = 6)]
+        rounds: u64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Rollout-chunk throughput and latency over iceoryx2 and gRPC, and weight-broadcast latency.
     Transport {
         #[arg(long)]
@@ -231,6 +240,10 @@ fn run(cli: Cli) -> Result<()> {
                 println!("idle floor (arm still, nothing awake): {:.0} env steps/s", r.idle_env_steps_per_sec);
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
             }
+        }
+        Command::Bench { what: BenchWhat::Cluster { rounds, json } } => {
+            let v = pnp_cluster::bench::bench_cluster(&pnp_cluster::bench::BenchClusterOpts { rounds: rounds.max(1), ..Default::default() })?;
+            println!("{}", if json { serde_json::to_string(&v)? } else { serde_json::to_string_pretty(&v)? });
         }
         Command::Bench { what: BenchWhat::Transport { json } } => {
             let v = pnp_transport::bench_transport(&Default::default())?;

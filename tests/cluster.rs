@@ -462,3 +462,24 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_saved_is_touched() {
     let r = c.wait_for(&run.run_id, 30, "the stop", is_final);
     assert_eq!(status_name(r.status), "stopped");
 }
+
+#[test]
+fn an_async_run_with_two_actors_keeps_the_policy_lag_bounded() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut c = Cluster::new("iceoryx2");
+    c.start_all();
+    c.start_actor("a1");
+    let rounds = 6;
+    let spec = long_pick(rounds).replace(&format!("total_timesteps_pick = {}", rounds * 256), &format!("total_timesteps_pick = {}", rounds * 256 * 2))
+        + "[cluster]\nactors = 2\nmode = \"async\"\nmax_policy_lag = 1\n";
+    let run = c.ctl().start(&c.write_spec("async", &spec)).unwrap();
+    let r = c.wait_for(&run.run_id, 240, "completion", is_final);
+    assert_eq!(status_name(r.status), "completed", "{}", c.logs());
+    assert_eq!(phase(&r, "airl-pick").env_steps, rounds * 256 * 2);
+    let csv = std::fs::read_to_string(c.runs().join(&run.run_id).join("logs/scalars.csv")).unwrap();
+    let lags: Vec<f64> = csv.lines().filter(|l| l.contains(",airl-pick/policy_lag,")).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
+    assert_eq!(lags.len() as u64, rounds, "{csv}");
+    assert!(lags.iter().all(|l| (0.0..=1.0).contains(l)), "policy lag out of bounds: {lags:?}");
+    // Both actors' workcells made it into the rounds.
+    assert!(c.log("learner").matches("actor registered").count() >= 2);
+}
