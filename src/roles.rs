@@ -174,7 +174,27 @@ pub fn discriminator(a: DiscArgs) -> Result<()> {
     })?;
     tracing::info!(addr = %server.local_addr(), "discriminator service listening");
     let _metrics = match a.common.metrics_listen {
-        Some(addr) => Some(pnp_telemetry::serve(addr, pnp_telemetry::Metrics::new("discriminator"))?),
+        Some(addr) => {
+            let m = pnp_telemetry::Metrics::new("discriminator");
+            let stats = server.counters();
+            let g = [
+                m.gauge("disc_chunks_accepted", "generator chunks accepted"),
+                m.gauge("disc_transitions_accepted", "generator transitions accepted"),
+                m.gauge("disc_pushes", "PushGeneratorSamples calls that stored their chunks"),
+                m.gauge("disc_trainings", "TrainDiscriminator calls that trained and checkpointed"),
+                m.gauge("disc_updates", "discriminator gradient steps"),
+            ];
+            let served = pnp_telemetry::serve(addr, m)?;
+            // The service counts in atomics; a small thread mirrors them into the registry.
+            std::thread::spawn(move || loop {
+                let v = [&stats.chunks_accepted, &stats.transitions_accepted, &stats.pushes, &stats.trainings, &stats.updates];
+                for (gauge, n) in g.iter().zip(v) {
+                    gauge.set(n.load(Ordering::Relaxed) as f64);
+                }
+                std::thread::sleep(Duration::from_millis(500));
+            });
+            Some(served)
+        }
         None => None,
     };
     while !stop.load(Ordering::Relaxed) {

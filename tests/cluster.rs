@@ -25,6 +25,7 @@ struct Cluster {
     control: u16,
     actor_port: u16,
     disc: u16,
+    metrics: u16,
     token: String,
     shm: Option<String>,
     learner: Option<Child>,
@@ -48,7 +49,7 @@ impl Cluster {
         let token = format!("test-token-{}", std::process::id());
         std::fs::write(dir.path().join("token"), &token).unwrap();
         let shm = (transport == "iceoryx2").then(|| format!("pnp-test-{}-{}", std::process::id(), free_port()));
-        Cluster { dir, control: free_port(), actor_port: free_port(), disc: free_port(), token, shm, learner: None, discriminator: None, actors: Vec::new() }
+        Cluster { dir, control: free_port(), actor_port: free_port(), disc: free_port(), metrics: free_port(), token, shm, learner: None, discriminator: None, actors: Vec::new() }
     }
 
     fn runs(&self) -> PathBuf {
@@ -88,6 +89,8 @@ impl Cluster {
             "1.5",
             "--checkpoint-every",
             "2",
+            "--metrics-listen",
+            &format!("127.0.0.1:{}", self.metrics),
         ]
         .map(String::from)
         .to_vec();
@@ -166,6 +169,15 @@ impl Cluster {
         let v: serde_json::Value = serde_json::from_str(&m).unwrap_or_default();
         v["artifacts"].as_object().map_or(0, |a| a.keys().filter_map(|k| k.split("ppo-").nth(1)?.trim_end_matches(".ckpt").parse::<u64>().ok()).max().unwrap_or(0))
     }
+}
+
+fn http_get(port: u16, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n").unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).unwrap();
+    out
 }
 
 fn kill9(c: &mut Child) {
@@ -277,6 +289,10 @@ fn end_to_end(transport: &str) {
     assert_eq!(report["expert"]["episodes"], 3);
     let csv = std::fs::read_to_string(c.runs().join(&run_id).join("logs/scalars.csv")).unwrap();
     assert!(csv.contains("airl-pick/disc/disc_loss") && csv.contains("stage2/approx_kl"), "{csv}");
+    // The learner's Prometheus endpoint counted the six updates (2 per training phase).
+    let metrics = http_get(c.metrics, "/metrics");
+    assert!(metrics.lines().any(|l| l.starts_with("pnp_learner_updates_total{") && l.ends_with(" 6")), "{metrics}");
+    assert!(metrics.contains("pnp_learner_update{") && metrics.contains("name=\"approx_kl\""), "{metrics}");
 
     // A second run, stopped through the control API mid-phase: the update in hand finishes,
     // a checkpoint is written, the run is `stopped`.
