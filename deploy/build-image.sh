@@ -91,7 +91,9 @@ else
     log "staging the libraries ($(wc -l <<<"$LIBS") from ldd, plus the loader $INTERP)"
     rm -rf "$STAGE/base" "$STAGE/writable" "$STAGE/base.stamp"
     B="$STAGE/base"
-    mkdir -p "$B/opt/pnp/lib" "$B/etc" "$B/tmp" "$B/usr/local/bin" "$B/run/secrets" "$B/dev/shm"
+    # no /dev or /run/secrets: Docker makes them (an image directory under a named volume's
+    # mount point would hand its owner and mode to the volume: root 0755 on /dev/shm)
+    mkdir -p "$B/opt/pnp/lib" "$B/etc" "$B/tmp" "$B/usr/local/bin"
     chmod 1777 "$B/tmp"
     put() { # put SRC DEST: hard link when possible (same file system, no copy), else copy
       mkdir -p "$(dirname "$2")"
@@ -125,7 +127,7 @@ EOF
     W="$STAGE/writable"
     mkdir -p "$W/var-lib-pnp/runs" "$W/var-lib-pnp/disc" "$W/tmp-iceoryx2"
     chmod 0755 "$W/var-lib-pnp" "$W/var-lib-pnp/runs" "$W/var-lib-pnp/disc"
-    chmod 0755 "$W/tmp-iceoryx2"
+    chmod 0700 "$W/tmp-iceoryx2"   # as iceoryx2 makes it itself
     echo "$LIB_STAMP" >"$STAGE/base.stamp"
   else
     log "reusing the staged libraries (stamp $LIB_STAMP)"

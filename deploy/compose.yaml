@@ -72,8 +72,8 @@ services:
       ${PNP_LEARNER_START---start=small}
     volumes:
       - runs:/var/lib/pnp/runs
-      - shm:/dev/shm
-      - iceoryx2:/tmp/iceoryx2
+      - &shm { type: volume, source: shm, target: /dev/shm, volume: { nocopy: true } }
+      - &iceoryx2 { type: volume, source: iceoryx2, target: /tmp/iceoryx2, volume: { nocopy: true } }
     ports:
       - "127.0.0.1:${PNP_CONTROL_PORT:-50051}:50051"   # control (pnp ctl), host loopback only
       - "127.0.0.1::9101"                              # metrics: `docker compose port learner 9101`
@@ -100,8 +100,8 @@ services:
       - --metrics-listen=0.0.0.0:9103
       - --log-format=json
     volumes:
-      - shm:/dev/shm
-      - iceoryx2:/tmp/iceoryx2
+      - *shm
+      - *iceoryx2
     depends_on:
       learner:
         condition: service_healthy
@@ -123,7 +123,8 @@ volumes:
   runs: {}                       # the run registry and artifacts (/var/lib/pnp/runs)
   disc: {}                       # the discriminator's reward nets (/var/lib/pnp/disc)
   # iceoryx2's state, both tmpfs (mounted once by the local driver, shared by the containers,
-  # emptied when the last of them stops): shared memory, and iceoryx2's files
+  # emptied when the last of them stops): shared memory, and iceoryx2's files. Mounted with
+  # `nocopy`, so that their owner and mode are these options, not those of an image directory.
   shm:
     driver: local
     driver_opts:

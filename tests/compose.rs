@@ -183,33 +183,68 @@ fn run_id_in(out: &str) -> Option<String> {
         .map(str::to_string)
 }
 
-/// (run status, whether airl-pick is running) from `pnp ctl status RUN`, JSON or text.
-fn run_state(out: &str) -> (String, bool) {
-    if let Ok(v) = serde_json::from_str::<serde_json::Value>(out.trim()) {
-        let run = if v.get("run").is_some() { &v["run"] } else { &v };
-        let status = run["status"].as_str().unwrap_or("").to_lowercase();
-        let pick = run["phases"].as_array().is_some_and(|ps| {
-            ps.iter().any(|p| {
-                p["phase"].as_str().or(p["name"].as_str()) == Some("airl-pick")
-                    && p["status"].as_str().is_some_and(|s| s.eq_ignore_ascii_case("running"))
-            })
-        });
-        return (status, pick);
+/// What `pnp ctl status RUN` says (JSON: `status`, `phases[].name/status`). Progress within a
+/// phase comes from the learner's metrics instead (`status` fills it in when a phase ends).
+#[derive(Debug, PartialEq)]
+struct RunState {
+    status: String,
+    pick_running: bool,
+}
+
+fn run_state(out: &str) -> Option<RunState> {
+    let v: serde_json::Value = serde_json::from_str(out.trim()).ok()?;
+    let run = if v.get("run").is_some() { &v["run"] } else { &v };
+    let status = run["status"].as_str()?.to_lowercase();
+    let pick_running = run["phases"].as_array().is_some_and(|ps| {
+        ps.iter().any(|p| {
+            p["name"].as_str().or(p["phase"].as_str()) == Some("airl-pick")
+                && p["status"].as_str().is_some_and(|s| s.eq_ignore_ascii_case("running"))
+        })
+    });
+    Some(RunState { status, pick_running })
+}
+
+impl Ctl {
+    /// The run's state; a few failed calls in a row are tolerated (the learner may be busy),
+    /// more are an error.
+    fn status(&self, run_id: &str) -> (RunState, String) {
+        let mut failures = 0;
+        loop {
+            let o = self.run(&["status", run_id]);
+            let out = String::from_utf8_lossy(&o.stdout).into_owned();
+            match run_state(&out) {
+                Some(st) if o.status.success() => return (st, out),
+                _ => {
+                    failures += 1;
+                    assert!(failures < 5, "pnp ctl status {run_id} failed 5 times in a row ({}): {}", o.status, text(&o));
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
     }
-    // Text: the run's status is the first of these words to appear; a phase line names itself.
-    let lower = out.to_lowercase();
-    let status = ["completed", "failed", "stopped", "stopping", "running", "queued"]
-        .iter()
-        .filter_map(|w| lower.find(w).map(|i| (i, *w)))
-        .min()
-        .map(|(_, w)| w.to_string())
-        .unwrap_or_default();
-    let pick = lower.lines().any(|l| l.contains("airl-pick") && l.contains("running"));
-    (status, pick)
+}
+
+/// `GET path` over HTTP/1.0; the body, or None when the server does not answer 200.
+fn http_get(addr: &str, path: &str) -> Option<String> {
+    use std::io::Write;
+    let mut c = std::net::TcpStream::connect(addr).ok()?;
+    c.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(c, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").ok()?;
+    let mut resp = String::new();
+    c.read_to_string(&mut resp).ok()?;
+    let (head, body) = resp.split_once("\r\n\r\n")?;
+    (head.starts_with("HTTP/1.1 200") || head.starts_with("HTTP/1.0 200")).then(|| body.to_string())
+}
+
+/// The value on the first line `NAME{...} VALUE` or `NAME VALUE` of a Prometheus text page.
+fn metric(text: &str, name: &str) -> Option<f64> {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find(|l| l.strip_prefix(name).is_some_and(|rest| rest.starts_with('{') || rest.starts_with(' ')))
+        .and_then(|l| l.rsplit(' ').next()?.parse().ok())
 }
 
 #[test]
-#[ignore = "needs the learner, discriminator, actor and ctl roles of issue 4 in `pnp` (not in the binary yet)"]
 fn compose_cluster_runs_and_survives_an_actor_crash() {
     if std::env::var("PNP_SKIP_DOCKER_TESTS").as_deref() == Ok("1") {
         eprintln!("PNP_SKIP_DOCKER_TESTS=1: skipped");
@@ -278,27 +313,30 @@ fn compose_cluster_runs_and_survives_an_actor_crash() {
     let run_id = run_id_in(&text(&o)).unwrap_or_else(|| panic!("no run id in `pnp ctl start` output: {}", text(&o)));
     log(start, &format!("run {run_id} started"));
 
-    // Wait for the AIRL phase to be under way, then crash the actor's process. (`docker kill`
-    // would count as a manual stop, which the restart policy leaves stopped; a process that dies
-    // is what `restart: unless-stopped` is for.)
+    // The learner's metrics, on the ephemeral host port compose published.
+    let metrics_addr = cluster.ok(&["port", "learner", "9101"], Duration::from_secs(30)).trim().to_string();
+    let learner_metric = |name: &str| http_get(&metrics_addr, "/metrics").and_then(|m| metric(&m, name));
+
+    // Wait for the AIRL phase to be a few PPO updates in, then crash the actor's process.
+    // (`docker kill` would count as a manual stop, which the restart policy leaves stopped; a
+    // process that dies is what `restart: unless-stopped` is for.)
     let deadline = Instant::now() + RUN_TIMEOUT;
-    loop {
-        let o = ctl.run(&["status", &run_id]);
-        assert!(o.status.success(), "pnp ctl status: {}", text(&o));
-        let (status, pick_running) = run_state(&String::from_utf8_lossy(&o.stdout));
-        if pick_running {
-            break;
+    let updates_at_kill = loop {
+        let (st, out) = ctl.status(&run_id);
+        let updates = learner_metric("pnp_learner_updates_total").unwrap_or(0.0);
+        if st.pick_running && updates >= 3.0 {
+            break updates;
         }
         assert!(
-            !matches!(status.as_str(), "completed" | "failed" | "stopped"),
-            "the run ended ({status}) before airl-pick was seen running; lengthen the spec: {}",
-            text(&o)
+            !matches!(st.status.as_str(), "completed" | "failed" | "stopped"),
+            "the run ended ({}) before airl-pick was seen 3 updates in; lengthen the spec: {out}",
+            st.status
         );
-        assert!(Instant::now() < deadline, "airl-pick never started: {}", text(&o));
-        std::thread::sleep(Duration::from_millis(500));
-    }
+        assert!(Instant::now() < deadline, "airl-pick never got going: {out}");
+        std::thread::sleep(Duration::from_millis(300));
+    };
     let restarts_before: u64 = docker_inspect(&actor, "{{.RestartCount}}").parse().unwrap();
-    log(start, "airl-pick running: killing the actor's pnp process (SIGKILL)");
+    log(start, &format!("airl-pick {updates_at_kill} updates in: killing the actor's pnp process (SIGKILL)"));
     let o = run(
         Command::new("docker").args(["exec", &actor, "/usr/local/bin/busybox", "sh", "-c", "kill -9 $(/usr/local/bin/busybox pidof pnp)"]),
         Duration::from_secs(30),
@@ -315,20 +353,36 @@ fn compose_cluster_runs_and_survives_an_actor_crash() {
         assert!(Instant::now() < deadline_restart, "the actor container was not restarted");
         std::thread::sleep(Duration::from_millis(500));
     }
-    log(start, "actor restarted by the restart policy; waiting for the run to finish");
-
-    let final_status = loop {
-        let o = ctl.run(&["status", &run_id]);
-        assert!(o.status.success(), "pnp ctl status: {}", text(&o));
-        let (status, _) = run_state(&String::from_utf8_lossy(&o.stdout));
-        if matches!(status.as_str(), "completed" | "failed" | "stopped") {
-            break (status, text(&o));
+    log(start, "actor restarted by the restart policy; waiting for the run to go on");
+    // The run goes on: PPO updates resume with the restarted actor.
+    loop {
+        let updates = learner_metric("pnp_learner_updates_total").unwrap_or(0.0);
+        let (st, out) = ctl.status(&run_id);
+        if updates >= updates_at_kill + 2.0 || st.status == "completed" {
+            log(start, &format!("{updates} updates; waiting for the run to finish"));
+            break;
         }
-        assert!(Instant::now() < deadline, "the run did not finish within {RUN_TIMEOUT:?}: {}", text(&o));
+        assert!(!matches!(st.status.as_str(), "failed" | "stopped"), "the run ended after the actor's crash: {out}");
+        assert!(Instant::now() < deadline, "no PPO update after the actor's restart: {out}");
+        std::thread::sleep(Duration::from_millis(500));
+    }
+
+    let (final_state, final_out) = loop {
+        let (st, out) = ctl.status(&run_id);
+        if matches!(st.status.as_str(), "completed" | "failed" | "stopped") {
+            break (st, out);
+        }
+        assert!(Instant::now() < deadline, "the run did not finish within {RUN_TIMEOUT:?}: {out}");
         std::thread::sleep(Duration::from_secs(2));
     };
-    log(start, &format!("run {run_id}: {}", final_status.0));
-    assert_eq!(final_status.0, "completed", "the run did not complete after the actor's crash: {}", final_status.1);
+    log(start, &format!("run {run_id}: {}", final_state.status));
+    assert_eq!(final_state.status, "completed", "the run did not complete after the actor's crash: {final_out}");
+
+    // The actor, in its own container, sent over shared memory (the spec asks for iceoryx2),
+    // before and after its restart.
+    let actor_logs = cluster.ok(&["logs", "--no-color", "actor"], Duration::from_secs(60));
+    let over_shm = actor_logs.matches("sending over iceoryx2").count();
+    assert!(over_shm >= 2, "the actor should send over iceoryx2 before and after its restart ({over_shm} times):\n{actor_logs}");
 
     // The learner and the discriminator never restarted; the actor did, once.
     for svc in ["learner", "discriminator"] {
@@ -350,11 +404,16 @@ fn set_mode(_: &Path, _: u32) {}
 
 #[test]
 fn run_ids_and_states_are_read_from_ctl_output() {
-    assert_eq!(run_id_in("started run 000003-e2e (queued)").as_deref(), Some("000003-e2e"));
-    assert_eq!(run_id_in(r#"{"run":{"id":"000012-e2e","status":"queued"}}"#).as_deref(), Some("000012-e2e"));
+    assert_eq!(run_id_in("000003-e2e\n").as_deref(), Some("000003-e2e"));
+    assert_eq!(run_id_in(r#"{"run_id":"000012-e2e","status":"queued"}"#).as_deref(), Some("000012-e2e"));
     assert_eq!(run_id_in("no id here 12345-e2e"), None);
-    let json = r#"{"run":{"id":"000001-e2e","status":"running","phases":[{"phase":"demos","status":"completed"},{"phase":"airl-pick","status":"running"}]}}"#;
-    assert_eq!(run_state(json), ("running".to_string(), true));
-    assert_eq!(run_state("000001-e2e  completed\n  demos  completed\n  airl-pick  completed\n").0, "completed");
-    assert_eq!(run_state("000001-e2e running\n  demos completed\n  airl-pick running\n"), ("running".to_string(), true));
+    let json = r#"{"run_id":"000001-e2e","status":"running","phases":[{"name":"demos","status":"completed","updates":0},{"name":"airl-pick","status":"running","updates":7}]}"#;
+    assert_eq!(run_state(json), Some(RunState { status: "running".into(), pick_running: true }));
+    let done = r#"{"status":"completed","phases":[{"name":"demos","status":"completed"},{"name":"airl-pick","status":"completed","updates":64}]}"#;
+    assert_eq!(run_state(done), Some(RunState { status: "completed".into(), pick_running: false }));
+    let metrics = "# HELP x\npnp_learner_updates_total{process=\"learner\"} 48\npnp_learner_live_actors{process=\"learner\"} 1.0\n";
+    assert_eq!(metric(metrics, "pnp_learner_updates_total"), Some(48.0));
+    assert_eq!(metric(metrics, "pnp_learner_live_actors"), Some(1.0));
+    assert_eq!(metric(metrics, "pnp_learner_updates"), None);
+    assert_eq!(run_state("error: status: unknown run"), None);
 }
