@@ -50,6 +50,12 @@ pub struct LearnerArgs {
     /// A PPO checkpoint every this many updates (and at each phase's end and on stop).
     #[arg(long, default_value_t = 10)]
     pub checkpoint_every: u64,
+    /// PEM certificate chain: the control API serves TLS (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -87,6 +93,9 @@ pub struct CtlArgs {
     pub addr: String,
     #[arg(long)]
     pub token_file: Option<PathBuf>,
+    /// PEM CA certificate to trust: talk TLS (use an https:// address).
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
     #[command(subcommand)]
     pub what: CtlWhat,
 }
@@ -157,6 +166,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
         start: a.start,
         heartbeat_timeout: Duration::from_secs_f64(a.heartbeat_timeout_s.max(0.2)),
         checkpoint_every: a.checkpoint_every,
+        tls: a.tls_cert.zip(a.tls_key),
     };
     pnp_cluster::learner::run(&opts, stop_flag()?)
 }
@@ -223,7 +233,7 @@ pub fn actor(a: ActorArgs) -> Result<()> {
 }
 
 pub fn ctl(a: CtlArgs) -> Result<()> {
-    let c = ctl::Ctl::connect(&a.addr, token::load(a.token_file.as_deref())?)?;
+    let c = ctl::Ctl::connect_tls(&a.addr, token::load(a.token_file.as_deref())?, a.tls_ca.as_deref())?;
     match a.what {
         CtlWhat::Start { spec, watch } => {
             let run = c.start(&spec)?;

@@ -499,3 +499,48 @@ fn an_async_run_with_two_actors_keeps_the_policy_lag_bounded() {
     // Both actors' workcells made it into the rounds.
     assert!(c.log("learner").matches("actor registered").count() >= 2);
 }
+
+#[test]
+fn the_control_api_serves_tls_to_clients_that_trust_its_certificate() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut c = Cluster::new("grpc");
+    let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let (cert, key) = (c.dir.path().join("cert.pem"), c.dir.path().join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let args = [
+        "learner",
+        "--runs",
+        &c.runs().display().to_string(),
+        "--listen",
+        &format!("127.0.0.1:{}", c.control),
+        "--actor-listen",
+        &format!("127.0.0.1:{}", c.actor_port),
+        "--tls-cert",
+        &cert.display().to_string(),
+        "--tls-key",
+        &key.display().to_string(),
+    ]
+    .map(String::from);
+    c.learner = Some(c.spawn("learner", &args));
+    let url = format!("https://localhost:{}", c.control);
+    let t0 = Instant::now();
+    let ctl = loop {
+        if let Ok(ctl) = Ctl::connect_tls(&url, Some(c.token.clone()), Some(&cert)) {
+            if ctl.health().is_ok() {
+                break ctl;
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "no TLS control API:\n{}", c.logs());
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(ctl.list().unwrap().is_empty());
+    // Plain text and an untrusted certificate are both refused.
+    let plain = Ctl::connect(&format!("http://127.0.0.1:{}", c.control), Some(c.token.clone())).and_then(|p| p.list().map(|_| ()));
+    assert!(plain.is_err(), "a plain-text client got through");
+    let other = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let other_ca = c.dir.path().join("other.pem");
+    std::fs::write(&other_ca, other.cert.pem()).unwrap();
+    let untrusted = Ctl::connect_tls(&url, Some(c.token.clone()), Some(&other_ca)).and_then(|p| p.list().map(|_| ()));
+    assert!(untrusted.is_err(), "a client trusting another CA got through");
+}

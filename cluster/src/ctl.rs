@@ -24,8 +24,18 @@ fn status_error(what: &str, s: tonic::Status) -> anyhow::Error {
 
 impl Ctl {
     pub fn connect(url: &str, token: Option<String>) -> anyhow::Result<Ctl> {
+        Self::connect_tls(url, token, None)
+    }
+
+    /// As [`connect`](Self::connect), over TLS when `tls_ca` (a PEM CA certificate) is given;
+    /// the server's name is checked against the URL's host.
+    pub fn connect_tls(url: &str, token: Option<String>, tls_ca: Option<&std::path::Path>) -> anyhow::Result<Ctl> {
         let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-        let endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| anyhow::anyhow!("address `{url}`: {e}"))?.connect_timeout(Duration::from_secs(5));
+        let mut endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| anyhow::anyhow!("address `{url}`: {e}"))?.connect_timeout(Duration::from_secs(5));
+        if let Some(ca) = tls_ca {
+            let host = endpoint.uri().host().unwrap_or("localhost").to_string();
+            endpoint = endpoint.tls_config(token::client_tls(ca, &host)?)?;
+        }
         let channel = rt.block_on(endpoint.connect()).with_context(|| format!("connecting to {url}"))?;
         Ok(Ctl { rt, channel, token })
     }

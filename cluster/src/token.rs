@@ -1,5 +1,6 @@
 //! Bearer tokens of the control API and the actor service: from a file (`--token-file`) or the
 //! environment (`PNP_TOKEN`). A server without a token refuses to bind anything but loopback.
+//! And TLS (rustls, through tonic): PEM files for a server's identity and a client's trust.
 
 use std::path::Path;
 
@@ -36,4 +37,18 @@ pub fn authorize<T>(req: &mut tonic::Request<T>, token: &Option<String>) {
             req.metadata_mut().insert("authorization", v);
         }
     }
+}
+
+/// A server's TLS identity from PEM files (certificate chain, private key).
+pub fn server_tls(cert: &Path, key: &Path) -> anyhow::Result<tonic::transport::ServerTlsConfig> {
+    let read = |p: &Path, what: &str| std::fs::read(p).with_context(|| format!("reading the TLS {what} {}", p.display()));
+    let identity = tonic::transport::Identity::from_pem(read(cert, "certificate")?, read(key, "key")?);
+    Ok(tonic::transport::ServerTlsConfig::new().identity(identity))
+}
+
+/// A client's TLS settings: trust the CA certificate in `ca` (PEM), and check the server's
+/// name against `domain`.
+pub fn client_tls(ca: &Path, domain: &str) -> anyhow::Result<tonic::transport::ClientTlsConfig> {
+    let pem = std::fs::read(ca).with_context(|| format!("reading the TLS CA certificate {}", ca.display()))?;
+    Ok(tonic::transport::ClientTlsConfig::new().ca_certificate(tonic::transport::Certificate::from_pem(pem)).domain_name(domain))
 }

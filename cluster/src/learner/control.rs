@@ -48,7 +48,11 @@ impl ControlServer {
                 .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
                 .build_v1()?;
             let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
-            let fut = tonic::transport::Server::builder()
+            let mut builder = tonic::transport::Server::builder();
+            if let Some((cert, key)) = &opts.tls {
+                builder = builder.tls_config(crate::token::server_tls(cert, key)?)?;
+            }
+            let fut = builder
                 .add_service(health)
                 .add_service(reflection)
                 .add_service(ControlServiceServer::new(svc))

@@ -40,6 +40,8 @@ pub struct LearnerOptions {
     pub heartbeat_timeout: Duration,
     /// A PPO checkpoint every this many updates.
     pub checkpoint_every: u64,
+    /// PEM certificate chain and key: the control API serves TLS (rustls) with them.
+    pub tls: Option<(PathBuf, PathBuf)>,
 }
 
 /// Prometheus metrics of the learner.
