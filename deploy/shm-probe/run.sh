@@ -55,7 +55,7 @@ verdict() { # verdict EXPECT SETUP: EXPECT is pass or fail
   done
 }
 FAILED=0
-SHARED=(-v "$P-shm:/dev/shm" -v "$P-iox:/tmp/iceoryx2")
+SHARED=(-v "$P-shm:/dev/shm:nocopy" -v "$P-iox:/tmp/iceoryx2:nocopy")
 
 volumes
 probe "$P-a" "${SHARED[@]}" -- learner ns 40; sleep 1
