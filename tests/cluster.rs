@@ -325,6 +325,9 @@ fn a_killed_actor_is_dropped_and_a_restarted_one_rejoins() {
     let rounds = 16;
     let run = c.ctl().start(&c.write_spec("long", &long_pick(rounds))).unwrap();
     c.wait_for(&run.run_id, 120, "two updates", |_| c.updates(&run.run_id) >= 2);
+    // The running phase's counters are live in GetRun.
+    let live = c.ctl().status(&run.run_id).unwrap();
+    assert!(phase(&live, "airl-pick").env_steps >= 512 && phase(&live, "airl-pick").updates >= 2, "{live:?}");
     kill9(&mut c.actors[0]);
     // With no actor the run waits; it does not fail.
     std::thread::sleep(Duration::from_secs(3));

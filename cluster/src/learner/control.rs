@@ -119,6 +119,21 @@ fn internal(e: impl std::fmt::Display) -> Status {
     Status::internal(e.to_string())
 }
 
+/// The run as the registry has it, with the running phase's live counters from the newest
+/// progress report (the registry records a phase's counters when it ends).
+fn run_live(store: &RunStore, progress: &Progress, r: &RunRecord) -> Result<pb::Run, Status> {
+    let mut run = run_pb(store, r)?;
+    if let Some(p) = progress.latest(&r.id) {
+        if let Some(ph) = run.phases.iter_mut().find(|ph| ph.name == p.phase && ph.status == pb::RunStatus::Running as i32) {
+            ph.env_steps = p.env_steps;
+            ph.updates = p.updates;
+            run.policy_version = run.policy_version.max(p.policy_version);
+            run.reward_net_version = run.reward_net_version.max(p.reward_net_version);
+        }
+    }
+    Ok(run)
+}
+
 fn run_pb(store: &RunStore, r: &RunRecord) -> Result<pb::Run, Status> {
     let phases = store.registry.phases(&r.id).map_err(internal)?;
     let num = |p: &pnp_learner::registry::PhaseRecord, k: &str| p.metrics.as_ref().and_then(|m| m.get(k)?.as_u64()).unwrap_or(0);
@@ -201,7 +216,7 @@ impl ControlService for Svc {
         check(&self.token, &req, r.protocol_version)?;
         let store = self.store.lock().unwrap();
         let run = get(&store, &r.run_id)?;
-        Ok(Response::new(run_pb(&store, &run)?))
+        Ok(Response::new(run_live(&store, &self.progress, &run)?))
     }
 
     async fn list_runs(&self, req: Request<pb::ListRunsRequest>) -> Result<Response<pb::ListRunsResponse>, Status> {
@@ -213,7 +228,7 @@ impl ControlService for Svc {
         if r.limit > 0 {
             runs.truncate(r.limit as usize);
         }
-        let runs = runs.iter().map(|r| run_pb(&store, r)).collect::<Result<_, _>>()?;
+        let runs = runs.iter().map(|r| run_live(&store, &self.progress, r)).collect::<Result<_, _>>()?;
         Ok(Response::new(pb::ListRunsResponse { runs }))
     }
 

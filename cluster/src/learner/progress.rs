@@ -24,6 +24,11 @@ impl Progress {
         *self.run.lock().unwrap() = run_id.to_string();
     }
 
+    /// The newest progress report, if it belongs to `run_id`.
+    pub fn latest(&self, run_id: &str) -> Option<pb::Progress> {
+        self.tx.borrow().as_ref().filter(|(r, _)| r == run_id).map(|(_, p)| p.clone())
+    }
+
     pub fn subscribe(&self) -> watch::Receiver<Option<(String, pb::Progress)>> {
         self.tx.subscribe()
     }
