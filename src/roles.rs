@@ -50,7 +50,7 @@ pub struct LearnerArgs {
     /// A PPO checkpoint every this many updates (and at each phase's end and on stop).
     #[arg(long, default_value_t = 10)]
     pub checkpoint_every: u64,
-    /// PEM certificate chain: the control API serves TLS (with --tls-key).
+    /// PEM certificate chain: the control API and the actor service serve TLS (with --tls-key).
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
     /// PEM private key of --tls-cert.
@@ -82,6 +82,9 @@ pub struct ActorArgs {
     /// `auto` (shared memory when the learner is on this host), `iceoryx2` or `grpc`.
     #[arg(long, default_value = "auto")]
     pub transport: String,
+    /// PEM CA certificate to trust: talk TLS to the learner (use an https:// address).
+    #[arg(long)]
+    pub tls_ca: Option<PathBuf>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -226,6 +229,7 @@ pub fn actor(a: ActorArgs) -> Result<()> {
         token: token::load(a.common.token_file.as_deref())?,
         transport: a.transport.parse().map_err(|e: String| anyhow::anyhow!("--transport: {e}"))?,
         metrics_listen: a.common.metrics_listen,
+        tls_ca: a.tls_ca,
     };
     // One libtorch thread: inference is small and the physics wants the core.
     tch::set_num_threads(1);

@@ -383,8 +383,10 @@ fn a_killed_discriminator_resumes_and_the_run_goes_on() {
     assert_eq!(status_name(r.status), "completed", "{}", c.logs());
     assert_eq!(phase(&r, "airl-pick").updates, rounds);
     assert!(c.log("learner").contains("reopening"), "the learner never reopened the phase:\n{}", c.logs());
-    // The reward net's version kept counting from the discriminator's checkpoint.
-    assert_eq!(r.reward_net_version, rounds, "{r:?}");
+    // The reward net's version kept counting from the discriminator's checkpoint: one per
+    // round, plus one if the kill fell between a training's checkpoint and its answer (the
+    // learner then trains that round again: TrainDiscriminator is retried, not idempotent).
+    assert!((rounds..=rounds + 1).contains(&r.reward_net_version), "{r:?}");
 }
 
 #[test]
@@ -546,4 +548,26 @@ fn the_control_api_serves_tls_to_clients_that_trust_its_certificate() {
     std::fs::write(&other_ca, other.cert.pem()).unwrap();
     let untrusted = Ctl::connect_tls(&url, Some(c.token.clone()), Some(&other_ca)).and_then(|p| p.list().map(|_| ()));
     assert!(untrusted.is_err(), "a client trusting another CA got through");
+
+    // The actor service serves TLS too: an actor that trusts the certificate does the work of a
+    // demonstrations run over it.
+    let actor = [
+        "actor",
+        "--learner",
+        &format!("https://localhost:{}", c.actor_port),
+        "--name",
+        "tls",
+        "--transport",
+        "grpc",
+        "--tls-ca",
+        &cert.display().to_string(),
+    ]
+    .map(String::from);
+    let a = c.spawn("actor-tls", &actor);
+    c.actors.push(a);
+    let spec = c.write_spec("demos", "name = \"demos\"\nphases = [\"demos\"]\n[demos]\npick_episodes = 1\nplace_episodes = 1\n");
+    let run = ctl.start(&spec).unwrap();
+    let last = ctl.watch(&run.run_id, |_| {}).unwrap();
+    assert_eq!(status_name(last.status), "completed", "{}\n{}", last.error, c.logs());
+    assert!(c.log("actor-tls").contains("assignment"), "{}", c.logs());
 }

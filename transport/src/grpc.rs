@@ -47,11 +47,15 @@ pub struct GrpcOptions {
     pub token: Option<String>,
     /// Tokio worker threads of each end's runtime.
     pub worker_threads: usize,
+    /// The learner serves TLS (rustls) with this identity.
+    pub server_tls: Option<tonic::transport::ServerTlsConfig>,
+    /// Actors connect over TLS with these settings (an `https://` URL).
+    pub client_tls: Option<tonic::transport::ClientTlsConfig>,
 }
 
 impl Default for GrpcOptions {
     fn default() -> Self {
-        Self { queue_chunks: 4, token: None, worker_threads: 1 }
+        Self { queue_chunks: 4, token: None, worker_threads: 1, server_tls: None, client_tls: None }
     }
 }
 
@@ -263,6 +267,7 @@ impl GrpcLearner {
         let (queue_tx, queue) = mpsc::channel(options.queue_chunks.max(1));
         let (weights, weights_rx) = watch::channel(WeightsNow::default());
         let svc = Svc { spec, token: options.token.clone(), queue: queue_tx, weights: weights_rx, control };
+        let server_tls = options.server_tls.clone();
         let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
         let server = rt.block_on(async move {
             let listener = tokio::net::TcpListener::from_std(std_listener).map_err(TransportError::grpc)?;
@@ -282,7 +287,11 @@ impl GrpcLearner {
                 }
                 s
             });
-            let fut = Server::builder()
+            let mut builder = Server::builder();
+            if let Some(tls) = server_tls {
+                builder = builder.tls_config(tls).map_err(TransportError::grpc)?;
+            }
+            let fut = builder
                 .initial_stream_window_size(HTTP2_WINDOW_BYTES)
                 .initial_connection_window_size(HTTP2_WINDOW_BYTES)
                 .tcp_nodelay(true)
@@ -389,6 +398,10 @@ impl GrpcActor {
             .initial_connection_window_size(HTTP2_WINDOW_BYTES)
             .tcp_nodelay(true)
             .connect_timeout(Duration::from_secs(5));
+        let endpoint = match &options.client_tls {
+            Some(tls) => endpoint.tls_config(tls.clone()).map_err(TransportError::grpc)?,
+            None => endpoint,
+        };
         let channel: Channel = rt.block_on(endpoint.connect()).map_err(|e| TransportError::grpc(format!("connect {url}: {e}")))?;
         let client = ActorServiceClient::new(channel).max_decoding_message_size(MAX_GRPC_MESSAGE_BYTES).max_encoding_message_size(MAX_GRPC_MESSAGE_BYTES);
 

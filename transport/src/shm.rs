@@ -228,9 +228,22 @@ impl LearnerEnd for ShmLearner {
 
     fn publish_weights(&mut self, blob: &[u8]) -> Result<(), TransportError> {
         WeightBlobView::decode(blob, &self.spec.policy_expect())?;
-        let sample = self.weights.loan_slice_uninit(blob.len()).map_err(|e| TransportError::shm(format!("loan: {e:?}")))?;
-        let sample = sample.write_from_slice(blob);
-        sample.send().map_err(|e| TransportError::shm(format!("send: {e:?}")))?;
+        // As for chunks (`ShmActor::send_with`), iceoryx2 0.10 can report fewer recipients than
+        // subscribers when a used-chunk list is full, and then has not delivered the sample to
+        // them: an actor waiting for this version would wait forever. Send again until every
+        // subscriber has it (newest wins, so a repeat is harmless), for up to a second.
+        let start = Instant::now();
+        loop {
+            let sample = self.weights.loan_slice_uninit(blob.len()).map_err(|e| TransportError::shm(format!("loan: {e:?}")))?;
+            let sample = sample.write_from_slice(blob);
+            let sent = sample.send().map_err(|e| TransportError::shm(format!("send: {e:?}")))?;
+            let subscribers = self._services.weights.dynamic_config().number_of_subscribers();
+            if sent >= subscribers || start.elapsed() > Duration::from_secs(1) {
+                break;
+            }
+            UNDELIVERED_RETRIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            std::thread::sleep(Duration::from_millis(1));
+        }
         let _ = self.weights_ready.notify();
         self.stats.weights += 1;
         Ok(())

@@ -52,6 +52,16 @@ pub struct ActorOptions {
     pub token: Option<String>,
     pub transport: TransportChoice,
     pub metrics_listen: Option<SocketAddr>,
+    /// A PEM CA certificate to trust: talk TLS to the learner (an `https://` URL).
+    pub tls_ca: Option<std::path::PathBuf>,
+}
+
+impl ActorOptions {
+    fn client_tls(&self) -> anyhow::Result<Option<tonic::transport::ClientTlsConfig>> {
+        let Some(ca) = &self.tls_ca else { return Ok(None) };
+        let uri: tonic::transport::Uri = self.learner_url.parse().with_context(|| format!("learner address `{}`", self.learner_url))?;
+        Ok(Some(crate::token::client_tls(ca, uri.host().unwrap_or("localhost"))?))
+    }
 }
 
 /// What the actor has done, for metrics.
@@ -66,7 +76,7 @@ pub struct ActorCounters {
 /// Runs until `stop` is set; returns an error only for what retrying cannot fix (a wrong
 /// token, another protocol version, a malformed assignment).
 pub fn run(opts: &ActorOptions, stop: &AtomicBool) -> anyhow::Result<()> {
-    let session = Session::new(&opts.learner_url, opts.token.clone())?;
+    let session = Session::new(&opts.learner_url, opts.token.clone(), opts.client_tls()?)?;
     let counters = Arc::new(ActorCounters::default());
     let _metrics = match opts.metrics_listen {
         Some(addr) => Some(serve_metrics(addr, &counters)?),
@@ -89,6 +99,7 @@ pub fn run(opts: &ActorOptions, stop: &AtomicBool) -> anyhow::Result<()> {
         let asg: Assignment = serde_json::from_str(&reg.assignment_json).context("the learner's assignment is malformed")?;
         tracing::info!(actor_id = reg.actor_id, run = %asg.run_id, phase = asg.phase.as_str(), mode = asg.work.mode(), epoch = asg.epoch, "assignment");
         let changed = Arc::new(AtomicBool::new(false));
+        counters.policy_version.store(0, Ordering::Relaxed);
         let hb = heartbeat_thread(session.clone(), &reg, Arc::clone(&changed), Arc::clone(&counters));
         let ctx = work::Ctx { session: &session, reg: &reg, asg: &asg, stop, changed: &changed, counters: &counters };
         let result = connect(opts, &reg, &asg).and_then(|end| work::execute(&ctx, end));
@@ -114,10 +125,25 @@ fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, cha
     let timeout = Duration::from_millis(reg.heartbeat_timeout_ms.max(200) as u64);
     std::thread::spawn(move || {
         let mut last_ok = Instant::now();
+        // Since when the learner has had a newer policy than this actor runs.
+        let mut behind_since: Option<Instant> = None;
         while !changed.load(Ordering::Relaxed) {
             let (v, steps) = (counters.policy_version.load(Ordering::Relaxed), counters.env_steps.load(Ordering::Relaxed));
             match session.heartbeat(id, epoch, v, steps) {
-                Ok(r) if r.keep_running && r.assignment_epoch == epoch => last_ok = Instant::now(),
+                Ok(r) if r.keep_running && r.assignment_epoch == epoch => {
+                    last_ok = Instant::now();
+                    // Weights that never arrive (a lost publication): registering again makes
+                    // a fresh subscription, which gets the newest at once.
+                    if v > 0 && r.latest_policy_version > v {
+                        let since = *behind_since.get_or_insert_with(Instant::now);
+                        if since.elapsed() > 4 * timeout {
+                            tracing::warn!(have = v, latest = r.latest_policy_version, "the newest weights have not arrived; registering again");
+                            changed.store(true, Ordering::Relaxed);
+                        }
+                    } else {
+                        behind_since = None;
+                    }
+                }
                 Ok(_) => changed.store(true, Ordering::Relaxed),
                 Err(s) => {
                     tracing::debug!(status = %s.message(), "heartbeat failed");
@@ -156,7 +182,7 @@ fn connect(opts: &ActorOptions, reg: &pnp_proto::v1::RegisterResponse, asg: &Ass
     } else if opts.transport == TransportChoice::Shm {
         bail!("--transport iceoryx2, but the learner offers no shared memory");
     }
-    let options = GrpcOptions { token: opts.token.clone(), ..Default::default() };
+    let options = GrpcOptions { token: opts.token.clone(), client_tls: opts.client_tls()?, ..Default::default() };
     Ok(Box::new(GrpcActor::connect(&opts.learner_url, reg.actor_id, spec, options)?))
 }
 

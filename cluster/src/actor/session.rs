@@ -21,9 +21,12 @@ pub struct Session {
 
 impl Session {
     /// A lazily connecting client of the learner at `url` (`http://host:port`).
-    pub fn new(url: &str, token: Option<String>) -> anyhow::Result<Session> {
+    pub fn new(url: &str, token: Option<String>, tls: Option<tonic::transport::ClientTlsConfig>) -> anyhow::Result<Session> {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("pnp-actor-rpc").enable_all().build()?;
-        let endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| anyhow::anyhow!("learner address `{url}`: {e}"))?;
+        let mut endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| anyhow::anyhow!("learner address `{url}`: {e}"))?;
+        if let Some(tls) = tls {
+            endpoint = endpoint.tls_config(tls)?;
+        }
         let channel = {
             let _guard = rt.enter();
             endpoint.connect_timeout(Duration::from_secs(5)).timeout(Duration::from_secs(30)).connect_lazy()

@@ -205,6 +205,7 @@ fn newest_policy(ctx: &Ctx, end: &mut dyn ActorEnd, have: u64) -> anyhow::Result
 
 fn load(ctx: &Ctx, w: &pnp_transport::ReceivedWeights) -> anyhow::Result<Policy> {
     let layout = pnp_actor::task::obs::layout(&ctx.asg.layout).context("layout")?;
+    ctx.counters.policy_version.store(w.version, Ordering::Relaxed);
     Policy::from_weights(w, &layout)
 }
 

@@ -23,9 +23,16 @@ pub struct Inbox {
 }
 
 impl Inbox {
-    pub fn open(spec: StreamSpec, actor_listen: std::net::SocketAddr, token: Option<String>, shm_namespace: Option<&str>, actors: Arc<Actors>) -> anyhow::Result<Inbox> {
+    pub fn open(
+        spec: StreamSpec,
+        actor_listen: std::net::SocketAddr,
+        token: Option<String>,
+        server_tls: Option<tonic::transport::ServerTlsConfig>,
+        shm_namespace: Option<&str>,
+        actors: Arc<Actors>,
+    ) -> anyhow::Result<Inbox> {
         let mut ends: Vec<Box<dyn LearnerEnd>> = Vec::new();
-        let options = GrpcOptions { token, ..Default::default() };
+        let options = GrpcOptions { token, server_tls, ..Default::default() };
         let grpc = GrpcLearner::bind(actor_listen, spec, options, actors)?;
         tracing::info!(addr = %grpc.local_addr(), "actor service listening");
         ends.push(Box::new(grpc));

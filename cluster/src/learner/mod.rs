@@ -40,7 +40,8 @@ pub struct LearnerOptions {
     pub heartbeat_timeout: Duration,
     /// A PPO checkpoint every this many updates.
     pub checkpoint_every: u64,
-    /// PEM certificate chain and key: the control API serves TLS (rustls) with them.
+    /// PEM certificate chain and key: the control API and the actor service serve TLS
+    /// (rustls) with them.
     pub tls: Option<(PathBuf, PathBuf)>,
 }
 
@@ -152,7 +153,11 @@ fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec
     let hash = LayoutHash::from_hex(&layout.hash()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut sspec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
     sspec.send_timeout = Duration::from_secs(120);
-    let inbox = inbox::Inbox::open(sspec, opts.actor_listen, opts.token.clone(), opts.shm_namespace.as_deref(), Arc::clone(actors))?;
+    let tls = match &opts.tls {
+        Some((cert, key)) => Some(crate::token::server_tls(cert, key)?),
+        None => None,
+    };
+    let inbox = inbox::Inbox::open(sspec, opts.actor_listen, opts.token.clone(), tls, opts.shm_namespace.as_deref(), Arc::clone(actors))?;
     progress.set_run(run_id);
     let log = pnp_telemetry::RunLog::open(&store.artifacts.run_dir(run_id).join("logs")).ok();
     let stop_asked = || -> bool {
