@@ -329,11 +329,15 @@ fn a_killed_actor_is_dropped_and_a_restarted_one_rejoins() {
     let live = c.ctl().status(&run.run_id).unwrap();
     assert!(phase(&live, "airl-pick").env_steps >= 512 && phase(&live, "airl-pick").updates >= 2, "{live:?}");
     kill9(&mut c.actors[0]);
-    // With no actor the run waits; it does not fail.
-    std::thread::sleep(Duration::from_secs(3));
+    // The learner drops the silent actor after its heartbeat timeout (it looks between
+    // updates); with no actor the run waits, it does not fail.
+    let t0 = Instant::now();
+    while !c.log("learner").contains("dropped") {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the learner never dropped the dead actor:\n{}", c.logs());
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let r = c.ctl().status(&run.run_id).unwrap();
     assert_eq!(status_name(r.status), "running", "{}", c.logs());
-    assert!(c.log("learner").contains("dropped"), "the learner never dropped the dead actor:\n{}", c.logs());
     c.start_actor("a0");
     let r = c.wait_for(&run.run_id, 240, "completion", is_final);
     assert_eq!(status_name(r.status), "completed", "{}", c.logs());
