@@ -35,6 +35,15 @@ struct Cluster {
 
 impl Drop for Cluster {
     fn drop(&mut self) {
+        if std::env::var_os("PNP_TEST_KEEP").is_some() {
+            eprintln!("keeping {}", self.dir.path().display());
+            let _ = std::fs::create_dir_all("/tmp/pnp-test-keep");
+            for e in std::fs::read_dir(self.dir.path()).unwrap().flatten() {
+                if e.path().extension().is_some_and(|x| x == "log") {
+                    let _ = std::fs::copy(e.path(), std::path::Path::new("/tmp/pnp-test-keep").join(e.file_name()));
+                }
+            }
+        }
         let all = self.learner.iter_mut().chain(self.discriminator.iter_mut()).chain(self.actors.iter_mut());
         for c in all {
             let _ = c.kill();

@@ -228,17 +228,18 @@ impl LearnerEnd for ShmLearner {
 
     fn publish_weights(&mut self, blob: &[u8]) -> Result<(), TransportError> {
         WeightBlobView::decode(blob, &self.spec.policy_expect())?;
-        // As for chunks (`ShmActor::send_with`), iceoryx2 0.10 can report fewer recipients than
-        // subscribers when a used-chunk list is full, and then has not delivered the sample to
-        // them: an actor waiting for this version would wait forever. Send again until every
-        // subscriber has it (newest wins, so a repeat is harmless), for up to a second.
+        // As for chunks (`ShmActor::send_with`), iceoryx2 0.10 can report zero recipients
+        // with a subscriber there when a used-chunk list is full, and then has not delivered the
+        // sample: an actor waiting for this version would wait forever. Send again (newest wins,
+        // so a repeat is harmless), for up to 100 ms; the coordinator also republishes when an
+        // actor joins, and an actor left behind registers again.
         let start = Instant::now();
         loop {
             let sample = self.weights.loan_slice_uninit(blob.len()).map_err(|e| TransportError::shm(format!("loan: {e:?}")))?;
             let sample = sample.write_from_slice(blob);
             let sent = sample.send().map_err(|e| TransportError::shm(format!("send: {e:?}")))?;
             let subscribers = self._services.weights.dynamic_config().number_of_subscribers();
-            if sent >= subscribers || start.elapsed() > Duration::from_secs(1) {
+            if sent > 0 || subscribers == 0 || start.elapsed() > Duration::from_millis(100) {
                 break;
             }
             UNDELIVERED_RETRIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);

@@ -40,6 +40,8 @@ struct State {
     pool: EpisodePool,
     latest_policy: u64,
     dropped: u64,
+    /// An actor registered since the coordinator last published weights.
+    joined: bool,
 }
 
 /// Live actors and the current assignment.
@@ -105,6 +107,14 @@ impl Actors {
         s.actors.iter().filter(|(_, a)| a.epoch == epoch).map(|(id, _)| *id).collect()
     }
 
+    /// Whether an actor registered since the last call: the coordinator then publishes the
+    /// current weights again, so a newcomer is not left waiting for a publication (iceoryx2
+    /// hands its history to a new subscriber only when the publisher next acts, and a
+    /// synchronous round waits for that newcomer).
+    pub fn take_joined(&self) -> bool {
+        std::mem::take(&mut self.state.lock().unwrap().joined)
+    }
+
     pub fn dropped(&self) -> u64 {
         self.state.lock().unwrap().dropped
     }
@@ -136,6 +146,7 @@ impl ActorControl for Actors {
             s.pool.free.insert(i);
         }
         s.actors.insert(id, ActorEntry { name: req.actor_name.clone(), last_seen: Instant::now(), epoch, policy_version: 0, env_steps: 0 });
+        s.joined = true;
         tracing::info!(actor_id = id, name = %req.actor_name, epoch, "actor registered");
         let env_config_json = a.env_config.to_string();
         Ok(pb::RegisterResponse {

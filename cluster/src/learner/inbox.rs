@@ -15,11 +15,12 @@ use pnp_transport::{LearnerEnd, StreamSpec, TransportError, TransportStats};
 use super::actors::Actors;
 
 pub struct Inbox {
-    ends: Vec<Arc<Mutex<Box<dyn LearnerEnd>>>>,
+    /// Per transport thread: the newest weight blob it has yet to publish.
+    outbox: Vec<Arc<Mutex<Option<Arc<Vec<u8>>>>>>,
     rx: mpsc::Receiver<RolloutChunk>,
     stop: Arc<AtomicBool>,
     threads: Vec<std::thread::JoinHandle<()>>,
-    pub refused: Arc<Mutex<TransportStats>>,
+    refused: Arc<Mutex<TransportStats>>,
 }
 
 impl Inbox {
@@ -43,53 +44,64 @@ impl Inbox {
         let (tx, rx) = mpsc::sync_channel(8);
         let stop = Arc::new(AtomicBool::new(false));
         let refused = Arc::new(Mutex::new(TransportStats::default()));
-        let ends: Vec<_> = ends.into_iter().map(|e| Arc::new(Mutex::new(e))).collect();
-        let threads = ends
-            .iter()
-            .map(|end| {
-                let (end, tx, stop, refused) = (Arc::clone(end), tx.clone(), Arc::clone(&stop), Arc::clone(&refused));
-                std::thread::spawn(move || {
-                    while !stop.load(Ordering::Relaxed) {
-                        let got = end.lock().unwrap().recv_chunk(Duration::from_millis(20));
-                        match got {
-                            Ok(Some(c)) => {
-                                if tx.send(c).is_err() {
-                                    return;
-                                }
-                            }
-                            Ok(None) => {}
-                            Err(TransportError::Rejected(e)) => {
-                                tracing::warn!(error = %e, "chunk refused");
-                                refused.lock().unwrap().refuse(e.kind());
-                            }
-                            Err(e) => {
-                                tracing::error!(error = %e, "transport failed");
-                                std::thread::sleep(Duration::from_millis(100));
-                            }
+        let mut outbox = Vec::new();
+        let mut threads = Vec::new();
+        // Each end belongs to one thread, which alternates between publishing the newest
+        // weights handed to it and waiting (20 ms at most) for a chunk: no lock is held while
+        // it waits, so publishing never queues behind a receive.
+        for mut end in ends {
+            let slot: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::default();
+            outbox.push(Arc::clone(&slot));
+            let (tx, stop, refused) = (tx.clone(), Arc::clone(&stop), Arc::clone(&refused));
+            threads.push(std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    let blob = slot.lock().unwrap().take();
+                    if let Some(blob) = blob {
+                        if let Err(e) = end.publish_weights(&blob) {
+                            tracing::error!(error = %e, "publishing weights");
                         }
                     }
-                })
-            })
-            .collect();
-        Ok(Inbox { ends, rx, stop, threads, refused })
+                    match end.recv_chunk(Duration::from_millis(20)) {
+                        Ok(Some(c)) => {
+                            if tx.send(c).is_err() {
+                                return;
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(TransportError::Rejected(e)) => {
+                            tracing::warn!(error = %e, "chunk refused");
+                            refused.lock().unwrap().refuse(e.kind());
+                        }
+                        Err(e) => {
+                            tracing::error!(error = %e, "transport failed");
+                            std::thread::sleep(Duration::from_millis(100));
+                        }
+                    }
+                }
+            }));
+        }
+        Ok(Inbox { outbox, rx, stop, threads, refused })
     }
 
     pub fn recv(&self, timeout: Duration) -> Option<RolloutChunk> {
         self.rx.recv_timeout(timeout).ok()
     }
 
-    pub fn publish_weights(&self, blob: &[u8]) -> anyhow::Result<()> {
-        for end in &self.ends {
-            end.lock().unwrap().publish_weights(blob)?;
+    /// Hands a weight blob to every transport (each publishes it within ~20 ms; a newer blob
+    /// replaces one not yet published: newest wins). Validated here, so a bad blob is an error
+    /// for the caller.
+    pub fn publish_weights(&self, blob: &[u8], expect: &pnp_proto::WeightExpect) -> anyhow::Result<()> {
+        pnp_proto::WeightBlobView::decode(blob, expect)?;
+        let blob = Arc::new(blob.to_vec());
+        for slot in &self.outbox {
+            *slot.lock().unwrap() = Some(Arc::clone(&blob));
         }
         Ok(())
     }
 
     /// Chunks refused by kind, over both transports.
     pub fn refused(&self) -> TransportStats {
-        let mut s = self.refused.lock().unwrap().clone();
-        s.chunks = self.ends.iter().map(|e| e.lock().unwrap().stats().chunks).sum();
-        s
+        self.refused.lock().unwrap().clone()
     }
 }
 

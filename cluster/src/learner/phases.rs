@@ -261,7 +261,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     let steps0 = ppo.counters.num_timesteps;
     while ppo.counters.num_timesteps < t.total {
         let t_wait = Instant::now();
-        let Some(chunks) = gather_round(ctx, cfg.num_envs, cfg.num_steps, max_lag)? else {
+        let Some(chunks) = gather_round(ctx, cfg.num_envs, cfg.num_steps, max_lag, &blob)? else {
             save_checkpoint(ctx, phase, &ppo)?;
             return Ok(None);
         };
@@ -344,7 +344,8 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
 }
 
 fn publish(ctx: &RunCtx, blob: &[u8]) -> anyhow::Result<()> {
-    ctx.inbox.publish_weights(blob)?;
+    let expect = pnp_proto::WeightExpect { kind: NetKind::Policy, layout_hash: ctx.hash, max_bytes: pnp_proto::weights::DEFAULT_MAX_WEIGHT_BYTES };
+    ctx.inbox.publish_weights(blob, &expect)?;
     ctx.actors.set_latest_policy(ctx.policy_version);
     Ok(())
 }
@@ -362,7 +363,7 @@ fn save_checkpoint(ctx: &RunCtx, phase: Phase, ppo: &Ppo) -> anyhow::Result<()> 
 /// policy version; in async mode `num_envs` chunks at most `max_lag` versions old. Stale chunks
 /// are dropped and counted. Sorted by (actor, workcell) so one actor gives the same buffer
 /// every time. `None` when the run is asked to stop.
-fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64) -> anyhow::Result<Option<Vec<RolloutChunk>>> {
+fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64, blob: &[u8]) -> anyhow::Result<Option<Vec<RolloutChunk>>> {
     let current = ctx.policy_version;
     let k = ctx.spec.cluster.workcells_per_actor;
     let mut got: std::collections::BTreeMap<(u32, u32), RolloutChunk> = Default::default();
@@ -399,6 +400,9 @@ fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64) -> an
             live = ctx.actors.sweep();
             last_sweep = Instant::now();
             ctx.metrics.observe_actors(ctx.actors, ctx.inbox);
+            if ctx.actors.take_joined() {
+                publish(ctx, blob)?;
+            }
         }
     }
 }
