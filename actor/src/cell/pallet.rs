@@ -20,6 +20,24 @@ pub struct NestSphere {
 
 /// The pallet's collision shape (shared by all pallets: the shape is immutable).
 pub fn pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
+    SharedShape::compound(pallet_parts(p, nesting_pitch_m))
+}
+
+/// The active pallet's shape: the pallet's parts and its nesting-noise spheres in one compound.
+/// One collider instead of one per sphere: a single pair with the nest below (one BVH traversal,
+/// and the sphere contacts on a band face are clustered with that face's other contacts) instead
+/// of up to 60 ball-compound pairs, each with its own manifold and constraint.
+pub fn worn_pallet_shape(p: &PalletConfig, nesting_pitch_m: f64, spheres: &[NestSphere]) -> SharedShape {
+    let mut parts = pallet_parts(p, nesting_pitch_m);
+    parts.extend(spheres.iter().map(|s| {
+        let [x, y, z] = s.centre;
+        (Pose::from_translation(Vector::new(x as Real, y as Real, z as Real)), SharedShape::ball(s.radius_m as Real))
+    }));
+    SharedShape::compound(parts)
+}
+
+/// The sub-shapes of the pallet, in its local frame.
+fn pallet_parts(p: &PalletConfig, nesting_pitch_m: f64) -> Vec<(Pose, SharedShape)> {
     let h = p.band_height_m;
     let (fx, fy) = (p.footprint_m[0] / 2.0, p.footprint_m[1] / 2.0);
     let (bx, by) = band_half_extents(p);
@@ -90,7 +108,7 @@ pub fn pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
         Pose::from_parts(v(0.0, 0.0, z0 + p.boss_height_m / 2.0), Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)),
         SharedShape::cylinder((p.boss_height_m / 2.0) as Real, r as Real),
     ));
-    SharedShape::compound(parts)
+    parts
 }
 
 /// Half extents of the band's outer face at its top.

@@ -219,6 +219,11 @@ impl Workcell {
         ip.contact_softness.damping_ratio = cfg.solver.contact_damping_ratio as Real;
         ip.contact_recycling = cfg.solver.contact_recycling;
         ip.normalized_contact_recycle_distance = cfg.solver.contact_recycle_distance_m as Real;
+        // No CCD: rapier sweeps a dynamic body against fixed colliders once it moves more than
+        // a fraction of its thinnest sub-shape in a step (a 2 mm nesting sphere, a 15 mm plate).
+        // The fixed colliders here are the floor slab and the stands, 10 cm to 0.5 m thick, which
+        // nothing in this cell can cross in one 1/240 s step; the sweeps were about 7% of a step.
+        ip.max_ccd_substeps = 0;
         world.gravity = v(0.0, 0.0, -9.81);
 
         // Floor and stands.
@@ -269,6 +274,8 @@ impl Workcell {
         // Pallets: on the place stack those visited before the active one, the rest on the pick
         // stack with their column's pose noise.
         let placed = layout::pallets_already_placed(&cfg.layout, spec.active);
+        let mut pallet_mprops = self.pallet_shape.mass_properties(1.0);
+        pallet_mprops.set_mass(cfg.pallet.mass_kg as Real, true);
         self.pallets.clear();
         self.pallet_colliders.clear();
         self.start_poses.clear();
@@ -292,9 +299,17 @@ impl Workcell {
             // asleep get no contacts and sink through one another when woken; putting them to
             // sleep by hand trips rapier's island bookkeeping.)
             world.bodies[body].activation_mut().time_until_sleep = cfg.solver.time_until_sleep_s as Real;
+            // The active pallet's nesting-noise spheres are part of its compound (one pair with
+            // the nest below instead of one per sphere). Its mass properties stay those of the
+            // plain pallet: the spheres used to be massless colliders of their own.
+            let shape = if i == spec.active && !spec.spheres.is_empty() {
+                pallet::worn_pallet_shape(&cfg.pallet, cfg.layout.nesting_pitch_m, &spec.spheres)
+            } else {
+                self.pallet_shape.clone()
+            };
             let collider = world.insert_collider(
-                ColliderBuilder::new(self.pallet_shape.clone())
-                    .mass(cfg.pallet.mass_kg as Real)
+                ColliderBuilder::new(shape)
+                    .mass_properties(pallet_mprops)
                     .friction(spec.frictions[i as usize] as Real)
                     .collision_groups(groups::pallets())
                     .user_data(Part::Pallet(i as u8).encode()),
@@ -305,17 +320,6 @@ impl Workcell {
             self.start_poses.push(pose);
         }
         let active_body = self.pallets[spec.active as usize];
-        for s in &spec.spheres {
-            world.insert_collider(
-                ColliderBuilder::ball(s.radius_m as Real)
-                    .translation(v(s.centre[0], s.centre[1], s.centre[2]))
-                    .density(0.0)
-                    .friction(spec.frictions[spec.active as usize] as Real)
-                    .collision_groups(groups::pallets())
-                    .user_data(Part::Pallet(spec.active as u8).encode()),
-                Some(active_body),
-            );
-        }
 
         // What the active pallet may touch without penalty: the one below it (or the stand) at
         // the pick, and the one it nests onto (or the stand) at the place.
