@@ -10,6 +10,7 @@
 //! tool) can read the formats.
 
 pub mod chunk;
+pub mod guard;
 pub mod layout_hash;
 pub mod weights;
 

@@ -14,6 +14,7 @@
 //! from plain threads. Do not create, call or drop an end from inside another tokio runtime
 //! (its methods and its `Drop` block on their own runtime; use `spawn_blocking`).
 
+use pnp_proto::guard::{check_auth, check_protocol};
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -129,23 +130,7 @@ struct Svc {
     control: Arc<dyn ActorControl>,
 }
 
-fn check_auth<T>(token: &Option<String>, req: &Request<T>) -> Result<(), Status> {
-    let Some(token) = token else { return Ok(()) };
-    let got = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
-    if got.and_then(|v| v.strip_prefix("Bearer ")) == Some(token.as_str()) {
-        Ok(())
-    } else {
-        Err(Status::unauthenticated("missing or wrong token (metadata `authorization: Bearer <token>`)"))
-    }
-}
 
-fn check_protocol(found: u32) -> Result<(), Status> {
-    if found == PROTOCOL_VERSION {
-        Ok(())
-    } else {
-        Err(Status::failed_precondition(format!("protocol version {found}, this server speaks {PROTOCOL_VERSION}")))
-    }
-}
 
 type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 

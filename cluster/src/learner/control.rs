@@ -10,7 +10,6 @@ use pnp_common::runspec::RunSpec;
 use pnp_learner::registry::{PhaseStatus, RunRecord, RunStatus, RunStore};
 use pnp_proto::v1::control_service_server::{ControlService, ControlServiceServer};
 use pnp_proto::v1::{self as pb};
-use pnp_proto::PROTOCOL_VERSION;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
@@ -82,16 +81,8 @@ impl ControlServer {
 }
 
 fn check<T>(token: &Option<String>, req: &Request<T>, version: u32) -> Result<(), Status> {
-    if let Some(t) = token {
-        let got = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
-        if got.and_then(|v| v.strip_prefix("Bearer ")) != Some(t.as_str()) {
-            return Err(Status::unauthenticated("missing or wrong token (metadata `authorization: Bearer <token>`)"));
-        }
-    }
-    if version != PROTOCOL_VERSION {
-        return Err(Status::failed_precondition(format!("protocol version {version}, this server speaks {PROTOCOL_VERSION}")));
-    }
-    Ok(())
+    pnp_proto::guard::check_auth(token, req)?;
+    pnp_proto::guard::check_protocol(version)
 }
 
 fn status_pb(s: RunStatus) -> pb::RunStatus {

@@ -18,6 +18,7 @@
 //! The server owns its tokio runtime; do not start, wait on or shut it down from inside another
 //! runtime.
 
+use pnp_proto::guard::{check_auth, check_protocol};
 use std::collections::{BTreeMap, HashMap};
 use std::net::SocketAddr;
 use std::panic::AssertUnwindSafe;
@@ -122,23 +123,7 @@ fn status(r: Refusal) -> Status {
     }
 }
 
-fn check_auth<T>(token: &Option<String>, req: &Request<T>) -> Result<(), Status> {
-    let Some(token) = token else { return Ok(()) };
-    let got = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
-    if got.and_then(|v| v.strip_prefix("Bearer ")) == Some(token.as_str()) {
-        Ok(())
-    } else {
-        Err(Status::unauthenticated("missing or wrong token (metadata `authorization: Bearer <token>`)"))
-    }
-}
 
-fn check_protocol(found: u32) -> Result<(), Status> {
-    if found == PROTOCOL_VERSION {
-        Ok(())
-    } else {
-        Err(Status::failed_precondition(format!("protocol version {found}, this server speaks {PROTOCOL_VERSION}")))
-    }
-}
 
 fn check_phase(v: i32) -> Result<AirlPhaseKind, Status> {
     phase_from_proto(v).ok_or_else(|| Status::invalid_argument(format!("phase {v} is not an AIRL phase (expected AIRL_PHASE_PICK = 1 or AIRL_PHASE_PLACE = 2)")))
