@@ -237,6 +237,9 @@ fn run(cli: Cli) -> Result<()> {
                 println!("scenario {} · {} env steps", r.scenario, r.env_steps);
                 println!("one workcell: {:.0} env steps/s, {:.0} physics steps/s, {:.1} us per env step", r.env_steps_per_sec, r.physics_steps_per_sec, r.us_per_env_step);
                 println!("reset: {:.0} us; mean awake pallets: {:.2}", r.us_per_reset, r.mean_awake_pallets);
+                for c in &r.states {
+                    println!("  {:<8} {:5.1}% of steps, {:6.1} us each", c.state, c.share_of_steps * 100.0, c.us_per_env_step);
+                }
                 println!("idle floor (arm still, nothing awake): {:.0} env steps/s", r.idle_env_steps_per_sec);
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
             }

@@ -20,12 +20,36 @@ pub struct EnvBench {
     pub us_per_env_step: f64,
     pub us_per_reset: f64,
     pub mean_awake_pallets: f64,
+    /// Where the random walk's time goes, by the state the step started in: `free` (gripper
+    /// open, no pallet awake), `gripper` (fingers dynamic, no pallet awake), `contact` (a pallet
+    /// awake). Each is the share of steps and the mean microseconds of one.
+    pub states: Vec<StateCost>,
     /// The floor: the arm holding still at home with the gripper open and every pallet asleep
     /// (the cost of the robot and the world alone).
     pub idle_env_steps_per_sec: f64,
     pub vec_k: usize,
     pub vec_env_steps_per_sec: f64,
     pub vec_physics_steps_per_sec: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StateCost {
+    pub state: &'static str,
+    pub share_of_steps: f64,
+    pub us_per_env_step: f64,
+}
+
+const STATES: [&str; 3] = ["free", "gripper", "contact"];
+
+fn step_state(env: &PnpEnv) -> usize {
+    let cell = env.cell();
+    if cell.awake_pallets() > 0 {
+        2
+    } else if cell.grip_state() != crate::cell::GripState::Open {
+        1
+    } else {
+        0
+    }
 }
 
 /// Random actions: a target that wanders smoothly over the workspace, and a grip command that
@@ -60,9 +84,14 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
     let mut obs = vec![0f32; env.obs_dim()];
     let mut act = Wander::new(7);
     let (mut resets, mut reset_s, mut awake_sum) = (0u64, 0.0, 0u64);
+    let (mut state_n, mut state_s) = ([0u64; 3], [0f64; 3]);
     let t0 = Instant::now();
     for i in 0..env_steps {
+        let state = step_state(&env);
+        let ts = Instant::now();
         let out = env.step(&act.next(), &mut obs)?;
+        state_s[state] += ts.elapsed().as_secs_f64();
+        state_n[state] += 1;
         awake_sum += env.cell().awake_pallets() as u64;
         if out.terminated || out.truncated {
             let r0 = Instant::now();
@@ -117,6 +146,13 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
         us_per_env_step: wall * 1e6 / env_steps as f64,
         us_per_reset: if resets > 0 { reset_s * 1e6 / resets as f64 } else { 0.0 },
         mean_awake_pallets: awake_sum as f64 / env_steps as f64,
+        states: (0..3)
+            .map(|k| StateCost {
+                state: STATES[k],
+                share_of_steps: state_n[k] as f64 / env_steps as f64,
+                us_per_env_step: if state_n[k] > 0 { state_s[k] * 1e6 / state_n[k] as f64 } else { 0.0 },
+            })
+            .collect(),
         idle_env_steps_per_sec: idle_rate,
         vec_k,
         vec_env_steps_per_sec: vec_rate,

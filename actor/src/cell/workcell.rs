@@ -431,6 +431,11 @@ impl Workcell {
                 .motor_position(JointAxis::LinX, if holding { held_stroke as Real } else { 0.0 }, FINGER_STIFFNESS_N_M, FINGER_DAMPING_N_S_M)
                 .motor_max_force(JointAxis::LinX, g.grip_force_n as Real)
                 .contacts_enabled(false);
+            let mut joint: GenericJoint = joint.into();
+            // Between a kinematic palm and a kinematic finger the slide does nothing, but rapier
+            // still builds and solves it (a third of a free-space step): it is enabled only while
+            // the finger is dynamic.
+            joint.set_enabled(holding);
             let joint = world.insert_impulse_joint(self.palm, body, joint);
             self.fingers.push(Finger { body, collider, joint, open_local });
         }
@@ -494,6 +499,9 @@ impl Workcell {
         if close {
             for f in &self.fingers {
                 self.world.bodies[f.body].set_body_type(RigidBodyType::Dynamic, true);
+                if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
+                    j.data.set_enabled(true);
+                }
             }
         }
     }
@@ -508,6 +516,9 @@ impl Workcell {
                 let b = &mut self.world.bodies[f.body];
                 b.set_body_type(RigidBodyType::KinematicPositionBased, true);
                 b.set_vels(RigidBodyVelocity::zero(), false);
+                if let Some(j) = self.world.impulse_joints.get_mut(f.joint, false) {
+                    j.data.set_enabled(false);
+                }
             }
             self.grip = GripState::Open;
         }
