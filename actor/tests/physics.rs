@@ -88,6 +88,47 @@ fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
 }
 
 #[test]
+fn a_failed_grip_parks_its_fingers_in_free_space_and_unparks_on_contact() {
+    let cfg = WorkcellConfig::scenario("smooth").unwrap();
+    let mut cell = Workcell::new(cfg.clone()).unwrap();
+    cell.reset(&quiet_reset(&cfg, 16)).unwrap();
+    let victim = 18;
+    let target = layout::pick_target(&cfg.layout, victim);
+    let wall_z = layout::pick_seat(&cfg.layout, victim).z + cfg.pallet.wall_top_m(cfg.layout.nesting_pitch_m) + 0.12;
+    let start = Vector3::new(target.x + 0.45, target.y, wall_z);
+    // Close on nothing beside the stack: the closing fails and the fingers park at full stroke.
+    let mut failed = false;
+    for _ in 0..72 {
+        cell.command(start, 0.0, true);
+        failed |= cell.step(10).grip_failed;
+    }
+    assert!(failed, "closing on nothing should fail");
+    assert!(cell.fingers_parked(), "a failed grip touching nothing should park its fingers");
+    for s in cell.finger_strokes() {
+        assert!((s - cfg.gripper.stroke_m).abs() < 0.001, "parked at stroke {s} m, full stroke {}", cfg.gripper.stroke_m);
+    }
+    // Sweep the closed gripper through pallet 18: the fingers turn dynamic on the first contact.
+    let before = cell.pallet_pose(victim).translation.vector;
+    let (mut unparked, mut collided) = (false, false);
+    for _ in 0..48 {
+        cell.command(Vector3::new(target.x - 0.1, target.y, wall_z), 0.0, true);
+        let c = cell.step(10);
+        collided |= c.robot_collision;
+        unparked |= !cell.fingers_parked();
+    }
+    assert!(collided, "the sweep should register a robot collision");
+    assert!(unparked, "the fingers should have turned dynamic on touching the pallet");
+    assert!((cell.pallet_pose(victim).translation.vector - before).norm() > 0.005, "pallet {victim} should have been pushed");
+    // Opening unparks them too, and the gripper ends open.
+    for _ in 0..48 {
+        cell.command(start, 0.0, false);
+        cell.step(10);
+    }
+    assert!(!cell.fingers_parked());
+    assert_eq!(cell.grip_state(), pnp_actor::cell::GripState::Open);
+}
+
+#[test]
 fn the_gripper_centres_an_off_centre_boss_within_capture_and_fails_outside() {
     // A free pallet on the floor of the pick stand's bottom layer: the gripper closes at the
     // grip height with the boss offset by d along x.

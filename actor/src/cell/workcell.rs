@@ -65,6 +65,8 @@ struct Finger {
     joint: ImpulseJointHandle,
     /// The finger's pose in the palm frame when fully open.
     open_local: Pose,
+    /// Where the finger rides in the palm frame while parked (see [`Workcell::park_fingers`]).
+    parked_local: Pose,
 }
 
 struct Link {
@@ -99,6 +101,9 @@ pub struct Workcell {
     /// it ramps at the finger speed toward closed or open.
     finger_target_m: f64,
     fingers_closing: bool,
+    /// The fingers of a failed grip ride kinematically, at the stroke they closed to, while they
+    /// touch nothing (see [`Workcell::park_fingers`]).
+    fingers_parked: bool,
     /// The colliders whose contacts matter (robot, gripper, active pallet), listed at reset so
     /// the per-step accounting does not scan the whole world.
     watched: Vec<(ColliderHandle, Part)>,
@@ -134,6 +139,14 @@ const FINGER_STIFFNESS_N_M: Real = 2.0e5;
 const FINGER_DAMPING_N_S_M: Real = 2.0e3;
 /// An opening is over once every finger is this close to fully open.
 const OPEN_SETTLED_M: f64 = 0.0002;
+
+const PARKED_COLLISION_TYPES: ActiveCollisionTypes = ActiveCollisionTypes::DYNAMIC_DYNAMIC
+    .union(ActiveCollisionTypes::DYNAMIC_KINEMATIC)
+    .union(ActiveCollisionTypes::DYNAMIC_FIXED)
+    .union(ActiveCollisionTypes::KINEMATIC_FIXED);
+
+/// A failed grip's fingers park only once they move with the palm to within this speed.
+const PARK_MAX_SLIP_M_S: Real = 0.01;
 
 /// A finger this far behind the common stroke is pressing on something (about 400 N with the
 /// servo stiffness above).
@@ -178,6 +191,7 @@ impl Workcell {
             watched: Vec::new(),
             finger_target_m: 0.0,
             fingers_closing: false,
+            fingers_parked: false,
         };
         let home = cell.cfg.layout.home_m;
         let first = layout::visiting_order(&cell.cfg.layout)[0];
@@ -437,11 +451,12 @@ impl Workcell {
             // the finger is dynamic.
             joint.set_enabled(holding);
             let joint = world.insert_impulse_joint(self.palm, body, joint);
-            self.fingers.push(Finger { body, collider, joint, open_local });
+            self.fingers.push(Finger { body, collider, joint, open_local, parked_local: open_local });
         }
 
         self.grip_joint = None;
         self.grip = GripState::Open;
+        self.fingers_parked = false;
         self.fingers_closing = holding;
         self.finger_target_m = if holding { held_stroke } else { 0.0 };
         if holding {
@@ -479,6 +494,7 @@ impl Workcell {
                 self.drive_fingers(true);
             }
             (GripState::Closing { .. } | GripState::Failed, false) => {
+                self.unpark_fingers();
                 self.grip = GripState::Opening;
                 self.drive_fingers(false);
             }
@@ -522,6 +538,75 @@ impl Workcell {
             }
             self.grip = GripState::Open;
         }
+    }
+
+    /// Parks or unparks the fingers of a failed grip. A failed closing leaves the fingers closed
+    /// on nothing, pressed by their servos against the end of the stroke, and they stay so until
+    /// the command opens the gripper: their slides cost the solver as much as the rest of a
+    /// free-space step. While no finger has a contact (within the prediction distance) and the
+    /// stroke has stopped moving, they ride kinematically where they are, which is where the
+    /// stiff servos held them. The first contact turns them dynamic again, so a pad that meets a
+    /// pallet or a stand pushes with the servo's limited force, as before.
+    fn park_fingers(&mut self) {
+        if self.grip != GripState::Failed {
+            return;
+        }
+        let near_anything = self.fingers.iter().any(|f| self.finger_has_contacts(f));
+        if self.fingers_parked {
+            if near_anything {
+                self.unpark_fingers();
+            }
+            return;
+        }
+        let stroke_settled = self.finger_target_m >= self.cfg.gripper.stroke_m
+            && self.fingers.iter().all(|f| {
+                let b = &self.world.bodies[f.body];
+                let carried = self.world.bodies[self.palm].velocity_at_point(b.translation());
+                (b.linvel() - carried).length() < PARK_MAX_SLIP_M_S
+            });
+        if near_anything || !stroke_settled {
+            return;
+        }
+        let palm_inv = self.world.bodies[self.palm].position().inverse();
+        for f in &mut self.fingers {
+            let b = &mut self.world.bodies[f.body];
+            f.parked_local = palm_inv * *b.position();
+            b.set_body_type(RigidBodyType::KinematicPositionBased, false);
+            b.set_vels(RigidBodyVelocity::zero(), false);
+            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, false) {
+                j.data.set_enabled(false);
+            }
+            // A parked finger is kinematic and must still see the stands and the floor (rapier
+            // skips kinematic-fixed pairs by default), so that it unparks on touching them.
+            self.world.colliders[f.collider].set_active_collision_types(PARKED_COLLISION_TYPES);
+        }
+        self.fingers_parked = true;
+    }
+
+    fn unpark_fingers(&mut self) {
+        if !std::mem::take(&mut self.fingers_parked) {
+            return;
+        }
+        for f in &self.fingers {
+            let palm = &self.world.bodies[self.palm];
+            let at = self.world.bodies[f.body].translation();
+            // Carried along with the palm, as the servo held it.
+            let carried = RigidBodyVelocity::new(palm.velocity_at_point(at), palm.angvel());
+            let b = &mut self.world.bodies[f.body];
+            b.set_body_type(RigidBodyType::Dynamic, true);
+            b.set_vels(carried, true);
+            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
+                j.data.set_enabled(true);
+            }
+            self.world.colliders[f.collider].set_active_collision_types(ActiveCollisionTypes::default());
+        }
+    }
+
+    fn finger_has_contacts(&self, f: &Finger) -> bool {
+        self.world.narrow_phase.contact_pairs_with(f.collider).any(|pair| match &pair.contacts {
+            PairContacts::Rigid(r) => r.manifolds.iter().any(|m| !m.points.is_empty()),
+            PairContacts::Soft { touching, .. } => *touching,
+        })
     }
 
     /// Ramps the common finger stroke and hands it to the three servos.
@@ -568,6 +653,10 @@ impl Workcell {
                 for f in &self.fingers {
                     self.world.bodies[f.body].set_next_kinematic_position(palm_pose * f.open_local);
                 }
+            } else if self.fingers_parked {
+                for f in &self.fingers {
+                    self.world.bodies[f.body].set_next_kinematic_position(palm_pose * f.parked_local);
+                }
             }
             self.advance_fingers(dt);
             self.world.step();
@@ -576,6 +665,7 @@ impl Workcell {
             self.account_contacts(&mut out, dt);
             self.update_grip(&mut out, &flange);
             self.settle_open_fingers();
+            self.park_fingers();
         }
         out.forbidden_force_n /= n.max(1) as f64;
         out.gripper_force_n /= n.max(1) as f64;
@@ -735,6 +825,11 @@ impl Workcell {
             }
         }
         out
+    }
+
+    /// Whether a failed grip's fingers are riding kinematically (see `park_fingers`).
+    pub fn fingers_parked(&self) -> bool {
+        self.fingers_parked
     }
 
     /// Current stroke of each finger (0 open, `stroke_m` closed).
