@@ -88,6 +88,32 @@ fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
 }
 
 #[test]
+fn the_open_gripper_driven_into_an_empty_stand_registers_a_collision() {
+    // The first pallet of the visiting order: nothing has been placed yet, so the place stand's
+    // tray is bare. The open gripper (palm and fingers kinematic) goes down into it.
+    let cfg = WorkcellConfig::scenario("smooth").unwrap();
+    let mut cell = Workcell::new(cfg.clone()).unwrap();
+    let first = layout::visiting_order(&cfg.layout)[0];
+    cell.reset(&quiet_reset(&cfg, first)).unwrap();
+    let over = layout::place_target(&cfg.layout, 0);
+    let above = Vector3::new(over.x, over.y, over.z + 0.2);
+    for _ in 0..96 {
+        cell.command(above, 0.0, false);
+        cell.step(10);
+    }
+    let (mut collided, mut max_force) = (false, 0.0f64);
+    for _ in 0..48 {
+        cell.command(Vector3::new(over.x, over.y, cfg.motion.workspace_min[2]), 0.0, false);
+        let c = cell.step(10);
+        collided |= c.robot_collision;
+        max_force = max_force.max(c.forbidden_force_n);
+    }
+    assert_eq!(cell.grip_state(), pnp_actor::cell::GripState::Open);
+    assert!(collided, "the gripper went into the place stand's tray unnoticed");
+    assert!(max_force > 1.0, "contact force {max_force} N");
+}
+
+#[test]
 fn a_failed_grip_parks_its_fingers_in_free_space_and_unparks_on_contact() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();
     let mut cell = Workcell::new(cfg.clone()).unwrap();

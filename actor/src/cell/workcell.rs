@@ -140,10 +140,18 @@ const FINGER_DAMPING_N_S_M: Real = 2.0e3;
 /// An opening is over once every finger is this close to fully open.
 const OPEN_SETTLED_M: f64 = 0.0002;
 
-const PARKED_COLLISION_TYPES: ActiveCollisionTypes = ActiveCollisionTypes::DYNAMIC_DYNAMIC
+/// The robot's links, palm and (open or parked) fingers are kinematic, and rapier skips
+/// kinematic-fixed pairs by default: without `KINEMATIC_FIXED` the arm would pass through the
+/// stands and the floor unnoticed.
+const ROBOT_COLLISION_TYPES: ActiveCollisionTypes = ActiveCollisionTypes::DYNAMIC_DYNAMIC
     .union(ActiveCollisionTypes::DYNAMIC_KINEMATIC)
     .union(ActiveCollisionTypes::DYNAMIC_FIXED)
     .union(ActiveCollisionTypes::KINEMATIC_FIXED);
+
+/// A kinematic robot part that penetrates a fixed one (a stand, the floor) has no solver impulse
+/// to report: its contact force is taken as this stiffness times the depth. It is the pad
+/// servo's stiffness, the robot's compliance elsewhere in the cell (2 mm, 400 N).
+const KINEMATIC_CONTACT_STIFFNESS_N_M: f64 = FINGER_STIFFNESS_N_M as f64;
 
 /// A failed grip's fingers park only once they move with the palm to within this speed.
 const PARK_MAX_SLIP_M_S: Real = 0.01;
@@ -382,6 +390,7 @@ impl Workcell {
             world.insert_collider(
                 ColliderBuilder::capsule_from_endpoints(v(a.x, a.y, a.z), v(b.x, b.y, b.z), cap.radius_m as Real)
                     .collision_groups(groups::robot())
+                    .active_collision_types(ROBOT_COLLISION_TYPES)
                     .user_data(Part::ArmLink(k as u8).encode()),
                 Some(body),
             );
@@ -398,6 +407,7 @@ impl Workcell {
                 .translation(v(0.0, 0.0, palm_len / 2.0))
                 .rotation(Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0))
                 .collision_groups(groups::robot())
+                .active_collision_types(ROBOT_COLLISION_TYPES)
                 .user_data(Part::Palm.encode()),
             Some(self.palm),
         );
@@ -426,6 +436,7 @@ impl Workcell {
                     .mass(g.finger_mass_kg as Real)
                     .friction(g.friction as Real)
                     .collision_groups(groups::robot())
+                    .active_collision_types(ROBOT_COLLISION_TYPES)
                     .user_data(Part::Finger(i as u8).encode()),
                 Some(body),
             );
@@ -576,9 +587,6 @@ impl Workcell {
             if let Some(j) = self.world.impulse_joints.get_mut(f.joint, false) {
                 j.data.set_enabled(false);
             }
-            // A parked finger is kinematic and must still see the stands and the floor (rapier
-            // skips kinematic-fixed pairs by default), so that it unparks on touching them.
-            self.world.colliders[f.collider].set_active_collision_types(PARKED_COLLISION_TYPES);
         }
         self.fingers_parked = true;
     }
@@ -598,7 +606,6 @@ impl Workcell {
             if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
                 j.data.set_enabled(true);
             }
-            self.world.colliders[f.collider].set_active_collision_types(ActiveCollisionTypes::default());
         }
     }
 
@@ -679,13 +686,18 @@ impl Workcell {
         let mut visit = |handle: ColliderHandle, part: Part| {
             let from_robot = part.is_robot();
             for pair in np.contact_pairs_with(handle) {
-                if !pair.has_any_active_contact() {
-                    continue;
-                }
                 let other = if pair.collider1 == handle { pair.collider2 } else { pair.collider1 };
                 let Some(oc) = cs.get(other) else { continue };
                 let other_part = Part::decode(oc.user_data);
-                let force = pair.total_impulse_magnitude() as f64 / dt;
+                let solved = pair.has_any_active_contact();
+                let mut force = if solved { pair.total_impulse_magnitude() as f64 / dt } else { 0.0 };
+                if force == 0.0 && from_robot && matches!(other_part, Part::Floor | Part::Stand(_)) {
+                    // Kinematic against fixed: no impulse, so the depth stands in for it.
+                    force = KINEMATIC_CONTACT_STIFFNESS_N_M * penetration_depth_m(pair);
+                }
+                if !solved && force == 0.0 {
+                    continue;
+                }
                 if from_robot {
                     // Only the gripper may touch the active pallet; an arm link touching it is a
                     // collision like any other.
@@ -800,6 +812,12 @@ impl Workcell {
         let b = &mut self.world.bodies[self.pallets[i as usize]];
         b.apply_impulse(v(impulse.x, impulse.y, impulse.z), true);
     }
+}
+
+/// The deepest penetration among a pair's contact points (0 when none penetrates).
+fn penetration_depth_m(pair: &ContactPair) -> f64 {
+    let PairContacts::Rigid(r) = &pair.contacts else { return 0.0 };
+    r.manifolds.iter().flat_map(|m| m.points.iter()).map(|p| -p.dist as f64).fold(0.0, f64::max)
 }
 
 /// The grip offset expressed in the palm frame (xy only: the palm is tool-down).
