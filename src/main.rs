@@ -241,6 +241,7 @@ fn run(cli: Cli) -> Result<()> {
                     println!("  {:<8} {:5.1}% of steps, {:6.1} us each", c.state, c.share_of_steps * 100.0, c.us_per_env_step);
                 }
                 println!("idle floor (arm still, nothing awake): {:.0} env steps/s", r.idle_env_steps_per_sec);
+                println!("expert episodes: {:.0} env steps/s", r.expert_env_steps_per_sec);
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
             }
         }

@@ -4,6 +4,7 @@
 
 use crate::CellError;
 use crate::config::{EpisodeMode, WorkcellConfig};
+use crate::expert::{Expert, ExpertConfig};
 use crate::task::{ACT_DIM, PnpEnv, ResetOptions, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,6 +28,10 @@ pub struct EnvBench {
     /// The floor: the arm holding still at home with the gripper open and every pallet asleep
     /// (the cost of the robot and the world alone).
     pub idle_env_steps_per_sec: f64,
+    /// The expert's own episodes in the same scenario (terminate on success, so each ends
+    /// shortly after the seat): the workload of demonstrations and evaluation, with a reset
+    /// about every 230 steps.
+    pub expert_env_steps_per_sec: f64,
     pub vec_k: usize,
     pub vec_env_steps_per_sec: f64,
     pub vec_physics_steps_per_sec: f64,
@@ -119,6 +124,29 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
     }
     let idle_rate = idle_steps as f64 / ti.elapsed().as_secs_f64();
 
+    // The expert, episode after episode.
+    let mut ecfg = cfg.clone();
+    ecfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
+    let mut eenv = PnpEnv::new(ecfg)?;
+    let mut expert = Expert::new(ExpertConfig::default());
+    let expert_steps = (env_steps / 2).max(1);
+    let (mut done_steps, mut episode) = (0u64, 0u64);
+    let te = Instant::now();
+    while done_steps < expert_steps {
+        eenv.reset(5000 + episode, ResetOptions::default())?;
+        expert.reset(&eenv);
+        episode += 1;
+        loop {
+            let a = expert.act(&eenv);
+            let out = eenv.step(&a, &mut obs)?;
+            done_steps += 1;
+            if out.terminated || out.truncated {
+                break;
+            }
+        }
+    }
+    let expert_rate = done_steps as f64 / te.elapsed().as_secs_f64();
+
     // K workcells stepped together on the same core.
     let mut venv = VecEnv::new(&cfg, vec_k, 99)?;
     let d = venv.obs_dim();
@@ -154,6 +182,7 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
             })
             .collect(),
         idle_env_steps_per_sec: idle_rate,
+        expert_env_steps_per_sec: expert_rate,
         vec_k,
         vec_env_steps_per_sec: vec_rate,
         vec_physics_steps_per_sec: vec_rate * phys_per_step,
