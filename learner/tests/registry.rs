@@ -362,8 +362,15 @@ fn readers_see_whole_commits_while_a_writer_commits() {
     let path = dir.path().join("registry.sqlite");
     drop(Registry::open(&path).unwrap());
     const RUNS: usize = 60;
+    // The most runs any reader has seen. For its first few commits the writer waits until a
+    // reader has seen the one it just made, so that readers certainly run while the writer is
+    // still committing (without this, a writer scheduled first on a loaded machine can finish
+    // before any reader starts, and the test would depend on the scheduler).
+    const HANDSHAKES: usize = 5;
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let writer = {
         let path = path.clone();
+        let seen = seen.clone();
         std::thread::spawn(move || {
             let reg = Registry::open(&path).unwrap();
             for i in 0..RUNS {
@@ -371,12 +378,19 @@ fn readers_see_whole_commits_while_a_writer_commits() {
                 reg.claim_run(&id, "w").unwrap();
                 reg.start_phase(&id, Phase::Demos).unwrap();
                 reg.complete_phase(&id, Phase::Demos, &json!({"i": i})).unwrap();
+                if i < HANDSHAKES {
+                    // (A reader that failed drops its handle; the writer then stops waiting.)
+                    while seen.load(std::sync::atomic::Ordering::Acquire) <= i && std::sync::Arc::strong_count(&seen) > 2 {
+                        std::thread::yield_now();
+                    }
+                }
             }
         })
     };
     let readers: Vec<_> = (0..3)
         .map(|_| {
             let path = path.clone();
+            let seen = seen.clone();
             std::thread::spawn(move || {
                 let reg = Registry::open(&path).unwrap();
                 let mut last = 0;
@@ -385,6 +399,7 @@ fn readers_see_whole_commits_while_a_writer_commits() {
                     let runs = reg.list_runs().expect("a reader never fails (WAL: no SQLITE_BUSY for readers)");
                     assert!(runs.len() >= last, "runs never disappear");
                     last = runs.len();
+                    seen.fetch_max(last, std::sync::atomic::Ordering::AcqRel);
                     for r in runs.iter().rev().take(2) {
                         // A run is created with all of its phases in one transaction.
                         assert_eq!(reg.phases(&r.id).unwrap().len(), 5, "a run seen without its phases");
