@@ -13,6 +13,11 @@ use tonic::Status;
 
 pub const HEARTBEAT_INTERVAL_MS: u32 = 500;
 
+/// An episode handed back this many times (its actor failed or died while running it, each
+/// time) fails the phase instead of going round forever: the workcell is deterministic, so an
+/// episode that fails with a workcell error fails the same way on every actor.
+pub const MAX_EPISODE_ATTEMPTS: u32 = 3;
+
 struct ActorEntry {
     name: String,
     last_seen: Instant,
@@ -29,6 +34,20 @@ struct EpisodePool {
     claimed: BTreeMap<u64, u32>,
     done: BTreeSet<u64>,
     total: u64,
+    /// How often each episode was handed back unfinished.
+    handed_back: BTreeMap<u64, u32>,
+}
+
+impl EpisodePool {
+    /// Returns the episodes `actor` held to the free pool, counting the attempt.
+    fn hand_back(&mut self, actor: u32) {
+        let back: Vec<u64> = self.claimed.iter().filter(|(_, who)| **who == actor).map(|(i, _)| *i).collect();
+        for i in back {
+            self.claimed.remove(&i);
+            self.free.insert(i);
+            *self.handed_back.entry(i).or_default() += 1;
+        }
+    }
 }
 
 #[derive(Default)]
@@ -97,11 +116,7 @@ impl Actors {
             let a = s.actors.remove(id).expect("listed");
             tracing::warn!(actor_id = id, name = %a.name, "actor silent past the heartbeat timeout; dropped");
             s.dropped += 1;
-            let back: Vec<u64> = s.pool.claimed.iter().filter(|(_, who)| *who == id).map(|(i, _)| *i).collect();
-            for i in back {
-                s.pool.claimed.remove(&i);
-                s.pool.free.insert(i);
-            }
+            s.pool.hand_back(*id);
         }
         let epoch = s.epoch;
         s.actors.iter().filter(|(_, a)| a.epoch == epoch).map(|(id, _)| *id).collect()
@@ -113,6 +128,13 @@ impl Actors {
     /// synchronous round waits for that newcomer).
     pub fn take_joined(&self) -> bool {
         std::mem::take(&mut self.state.lock().unwrap().joined)
+    }
+
+    /// The first episode handed back [`MAX_EPISODE_ATTEMPTS`] times, with its count: the phase
+    /// cannot complete.
+    pub fn failing_episode(&self) -> Option<(u64, u32)> {
+        let s = self.state.lock().unwrap();
+        s.pool.handed_back.iter().find(|(i, n)| **n >= MAX_EPISODE_ATTEMPTS && !s.pool.done.contains(i)).map(|(i, n)| (*i, *n))
     }
 
     pub fn dropped(&self) -> u64 {
@@ -140,11 +162,7 @@ impl ActorControl for Actors {
         let id = *s.ids.entry(req.actor_name.clone()).or_insert(next);
         let epoch = s.epoch;
         // A re-registration hands back what the old session held.
-        let back: Vec<u64> = s.pool.claimed.iter().filter(|(_, who)| **who == id).map(|(i, _)| *i).collect();
-        for i in back {
-            s.pool.claimed.remove(&i);
-            s.pool.free.insert(i);
-        }
+        s.pool.hand_back(id);
         s.actors.insert(id, ActorEntry { name: req.actor_name.clone(), last_seen: Instant::now(), epoch, policy_version: 0, env_steps: 0 });
         s.joined = true;
         tracing::info!(actor_id = id, name = %req.actor_name, epoch, "actor registered");
@@ -195,5 +213,74 @@ impl ActorControl for Actors {
         }
         let finished = s.pool.done.len() as u64 == s.pool.total;
         Ok(pb::ClaimEpisodesResponse { episodes: take, finished })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pnp_common::assignment::Work;
+    use pnp_common::DemoPhase;
+    use pnp_common::runspec::Phase;
+
+    fn expert_work(actors: &Actors, episodes: u64) -> u64 {
+        let a = Assignment {
+            run_id: "r".into(),
+            phase: Phase::Demos,
+            epoch: 0,
+            layout: "thesis".into(),
+            layout_hash: String::new(),
+            env_config: serde_json::json!({}),
+            work: Work::Expert { demo_phase: DemoPhase::Pick, seed: 1, episodes },
+        };
+        actors.assign(a, episodes)
+    }
+
+    fn register(actors: &Actors, name: &str) -> u32 {
+        actors.register(pb::RegisterRequest { actor_name: name.into(), ..Default::default() }).unwrap().actor_id
+    }
+
+    fn claim(actors: &Actors, id: u32, epoch: u64) -> Vec<u64> {
+        actors.claim_episodes(pb::ClaimEpisodesRequest { actor_id: id, assignment_epoch: epoch, max: 1, ..Default::default() }).unwrap().episodes
+    }
+
+    #[test]
+    fn an_episode_that_keeps_failing_is_reported_after_the_last_attempt() {
+        let actors = Actors::new(Duration::from_secs(60), "ns".into());
+        let epoch = expert_work(&actors, 2);
+        let id = register(&actors, "a");
+        for attempt in 1..=MAX_EPISODE_ATTEMPTS {
+            assert_eq!(actors.failing_episode(), None, "before attempt {attempt}");
+            assert_eq!(claim(&actors, id, epoch), vec![0], "attempt {attempt} gets episode 0 again");
+            // The actor failed in episode 0 and registers again: the episode goes back.
+            assert_eq!(register(&actors, "a"), id);
+        }
+        assert_eq!(actors.failing_episode(), Some((0, MAX_EPISODE_ATTEMPTS)));
+    }
+
+    #[test]
+    fn a_finished_episode_is_not_failing_and_a_new_assignment_forgets_the_count() {
+        let actors = Actors::new(Duration::from_secs(60), "ns".into());
+        let epoch = expert_work(&actors, 2);
+        let id = register(&actors, "a");
+        for _ in 1..MAX_EPISODE_ATTEMPTS {
+            claim(&actors, id, epoch);
+            register(&actors, "a");
+        }
+        // The last attempt succeeds.
+        assert_eq!(claim(&actors, id, epoch), vec![0]);
+        assert!(actors.episode_done(0));
+        register(&actors, "a");
+        assert_eq!(actors.failing_episode(), None);
+        // An actor killed twice in the same episode of one assignment, and once in the next.
+        let epoch = expert_work(&actors, 1);
+        for _ in 1..MAX_EPISODE_ATTEMPTS {
+            claim(&actors, id, epoch);
+            register(&actors, "a");
+        }
+        let epoch = expert_work(&actors, 1);
+        claim(&actors, id, epoch);
+        register(&actors, "a");
+        assert_eq!(actors.failing_episode(), None);
     }
 }

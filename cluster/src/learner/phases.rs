@@ -193,6 +193,9 @@ fn collect_episodes(ctx: &RunCtx, n: u64, what: &str) -> anyhow::Result<Option<V
         }
         if last_sweep.elapsed() > Duration::from_millis(250) {
             ctx.actors.sweep();
+            if let Some((i, n)) = ctx.actors.failing_episode() {
+                anyhow::bail!("{what}: episode {i} was started {n} times and never finished (its actor failed or died while running it each time; the actor's log names the error)");
+            }
             last_sweep = Instant::now();
         }
     }
