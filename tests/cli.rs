@@ -62,3 +62,28 @@ fn demos_write_a_dataset_of_fixed_horizon_episodes() {
     // The expert picked in both episodes and then held still.
     assert!((0..2).all(|i| data.outcome(i).picked));
 }
+
+#[test]
+fn bench_env_json_has_the_contract_fields_and_a_consistent_breakdown() {
+    let out = pnp(&["bench", "env", "--steps", "200", "--k", "2", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["scenario"], "worn");
+    let rate = v["env_steps_per_sec"].as_f64().unwrap();
+    assert!(rate > 0.0);
+    // 10 physics steps per env step (WORKCELL.md: 240 Hz physics, 24 Hz control).
+    assert!((v["physics_steps_per_sec"].as_f64().unwrap() - 10.0 * rate).abs() < 1e-6 * rate);
+    assert_eq!(v["vec_k"], 2);
+    assert!(v["vec_env_steps_per_sec"].as_f64().unwrap() > 0.0);
+    assert!(v["expert_env_steps_per_sec"].as_f64().unwrap() > 0.0);
+    // The breakdown covers every step once, and its parts add up to the whole.
+    let states = v["states"].as_array().unwrap();
+    let names: Vec<&str> = states.iter().map(|s| s["state"].as_str().unwrap()).collect();
+    assert_eq!(names, ["free", "gripper", "contact"]);
+    let share: f64 = states.iter().map(|s| s["share_of_steps"].as_f64().unwrap()).sum();
+    assert!((share - 1.0).abs() < 1e-9, "shares sum to {share}");
+    let us: f64 = states.iter().map(|s| s["share_of_steps"].as_f64().unwrap() * s["us_per_env_step"].as_f64().unwrap()).sum();
+    let whole = v["us_per_env_step"].as_f64().unwrap();
+    // (The states time env.step inside the loop the whole is timed over: a part, never more.)
+    assert!(us > 0.0 && us <= whole * 1.0001, "the states' time {us} us against {whole} us per step");
+}
