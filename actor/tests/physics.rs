@@ -28,6 +28,14 @@ fn idle(cell: &mut Workcell, steps: u32) {
     }
 }
 
+/// Where a sideways sweep of the gripper through the walls of pick-stack pallet `victim` starts
+/// (45 cm beside it) and ends (10 cm past its centre), with the pads at the height of its walls.
+fn sweep_through(cfg: &WorkcellConfig, victim: u32) -> (Vector3<f64>, Vector3<f64>) {
+    let target = layout::pick_target(&cfg.layout, victim);
+    let wall_z = layout::pick_seat(&cfg.layout, victim).z + cfg.pallet.wall_top_m(cfg.layout.nesting_pitch_m) + 0.12;
+    (Vector3::new(target.x + 0.45, target.y, wall_z), Vector3::new(target.x - 0.1, target.y, wall_z))
+}
+
 #[test]
 fn a_pallet_set_on_a_stand_stays_put() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();
@@ -65,9 +73,7 @@ fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
     // Drive the open gripper sideways through pallet 18 (top layer, column 0, row 1) at the
     // height of its walls, while pallet 16 is the active one.
     let victim = 18;
-    let target = layout::pick_target(&cfg.layout, victim);
-    let wall_z = layout::pick_seat(&cfg.layout, victim).z + cfg.pallet.wall_top_m(cfg.layout.nesting_pitch_m) + 0.12;
-    let start = Vector3::new(target.x + 0.45, target.y, wall_z);
+    let (start, end) = sweep_through(&cfg, victim);
     for _ in 0..60 {
         cell.command(start, 0.0, false);
         cell.step(10);
@@ -76,7 +82,7 @@ fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
     let mut max_force: f64 = 0.0;
     let mut collided = false;
     for _ in 0..48 {
-        cell.command(Vector3::new(target.x - 0.1, target.y, wall_z), 0.0, false);
+        cell.command(end, 0.0, false);
         let c = cell.step(10);
         max_force = max_force.max(c.forbidden_force_n);
         collided |= c.robot_collision;
@@ -119,9 +125,7 @@ fn a_failed_grip_parks_its_fingers_in_free_space_and_unparks_on_contact() {
     let mut cell = Workcell::new(cfg.clone()).unwrap();
     cell.reset(&quiet_reset(&cfg, 16)).unwrap();
     let victim = 18;
-    let target = layout::pick_target(&cfg.layout, victim);
-    let wall_z = layout::pick_seat(&cfg.layout, victim).z + cfg.pallet.wall_top_m(cfg.layout.nesting_pitch_m) + 0.12;
-    let start = Vector3::new(target.x + 0.45, target.y, wall_z);
+    let (start, end) = sweep_through(&cfg, victim);
     // Close on nothing beside the stack: the closing fails and the fingers park at full stroke.
     let mut failed = false;
     for _ in 0..72 {
@@ -137,7 +141,7 @@ fn a_failed_grip_parks_its_fingers_in_free_space_and_unparks_on_contact() {
     let before = cell.pallet_pose(victim).translation.vector;
     let (mut unparked, mut collided) = (false, false);
     for _ in 0..48 {
-        cell.command(Vector3::new(target.x - 0.1, target.y, wall_z), 0.0, true);
+        cell.command(end, 0.0, true);
         let c = cell.step(10);
         collided |= c.robot_collision;
         unparked |= !cell.fingers_parked();
