@@ -5,7 +5,6 @@
 # - a Python virtual environment outside the checkout (so a fresh clone reuses it), holding the
 #   pinned torch wheel that provides libtorch for tch, plus the reference libraries the parity
 #   tests compare against;
-# - protoc (Debian's protobuf-compiler) for the gRPC schemas;
 # - LIBTORCH_USE_PYTORCH=1 and the loader path to torch's libraries.
 set -euo pipefail
 
@@ -37,15 +36,6 @@ if [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; then
     log "installing the reference libraries for the parity tests"
     "$PY" -m pip install --quiet --disable-pip-version-check "${PY_TEST_REQS[@]}"
     "$PY" -m pip install --quiet --disable-pip-version-check --no-deps "imitation==$IMITATION_VERSION"
-  fi
-fi
-
-if ! command -v protoc >/dev/null 2>&1; then
-  log "installing protoc (protobuf-compiler)"
-  if [ "$(id -u)" = "0" ]; then
-    apt-get update -qq >/dev/null && apt-get install -y -qq protobuf-compiler >/dev/null
-  else
-    sudo apt-get update -qq >/dev/null && sudo apt-get install -y -qq protobuf-compiler >/dev/null
   fi
 fi
 

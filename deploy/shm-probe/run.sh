@@ -18,8 +18,6 @@ log() { printf '[shm-probe] %s\n' "$*" >&2; }
 
 if [ ! -x "$PROBE" ] || [ -n "$(find "$ROOT/deploy/shm-probe/src" "$ROOT/transport/src" "$ROOT/proto/src" -newer "$PROBE" -print -quit)" ]; then
   log "building the probe into $CARGO_TARGET_DIR"
-  # protoc for pnp-proto's build script
-  command -v protoc >/dev/null || { apt-get update -qq >/dev/null && apt-get install -y -qq protobuf-compiler >/dev/null; }
   cargo build --release --manifest-path "$ROOT/deploy/shm-probe/Cargo.toml"
 fi
 
