@@ -22,7 +22,13 @@ log() { printf '[setup] %s\n' "$*" >&2; }
 mkdir -p "$PNP_HOME"
 if [ ! -x "$PNP_VENV/bin/python" ]; then
   log "creating virtual environment $PNP_VENV"
-  python3 -m venv "$PNP_VENV"
+  # A Python without its venv module (Debian's python3 without python3-venv) gets virtualenv
+  # from pip instead.
+  if ! python3 -m venv "$PNP_VENV" 2>/dev/null; then
+    rm -rf "$PNP_VENV"
+    python3 -m pip install --quiet --user --disable-pip-version-check virtualenv
+    python3 -m virtualenv --quiet "$PNP_VENV"
+  fi
 fi
 PY="$PNP_VENV/bin/python"
 
