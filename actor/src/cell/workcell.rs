@@ -457,9 +457,7 @@ impl Workcell {
                 .motor_max_force(JointAxis::LinX, g.grip_force_n as Real)
                 .contacts_enabled(false);
             let mut joint: GenericJoint = joint.into();
-            // Between a kinematic palm and a kinematic finger the slide does nothing, but rapier
-            // still builds and solves it (a third of a free-space step): it is enabled only while
-            // the finger is dynamic.
+            // Enabled only while the finger is dynamic (see `set_fingers_dynamic`).
             joint.set_enabled(holding);
             let joint = world.insert_impulse_joint(self.palm, body, joint);
             self.fingers.push(Finger { body, collider, joint, open_local, parked_local: open_local });
@@ -524,11 +522,19 @@ impl Workcell {
     fn drive_fingers(&mut self, close: bool) {
         self.fingers_closing = close;
         if close {
-            for f in &self.fingers {
-                self.world.bodies[f.body].set_body_type(RigidBodyType::Dynamic, true);
-                if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
-                    j.data.set_enabled(true);
-                }
+            self.set_fingers_dynamic(true, true);
+        }
+    }
+
+    /// Makes the fingers dynamic bodies on their slides, or kinematic riders with the slides off:
+    /// between a kinematic palm and a kinematic finger the slide does nothing, but rapier still
+    /// builds and solves it (a third of a free-space step). Velocities are the caller's.
+    fn set_fingers_dynamic(&mut self, dynamic: bool, wake_up: bool) {
+        let ty = if dynamic { RigidBodyType::Dynamic } else { RigidBodyType::KinematicPositionBased };
+        for f in &self.fingers {
+            self.world.bodies[f.body].set_body_type(ty, wake_up);
+            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, wake_up) {
+                j.data.set_enabled(dynamic);
             }
         }
     }
@@ -539,13 +545,9 @@ impl Workcell {
             return;
         }
         if self.fingers.iter().all(|f| self.finger_stroke(f) < OPEN_SETTLED_M) {
+            self.set_fingers_dynamic(false, true);
             for f in &self.fingers {
-                let b = &mut self.world.bodies[f.body];
-                b.set_body_type(RigidBodyType::KinematicPositionBased, true);
-                b.set_vels(RigidBodyVelocity::zero(), false);
-                if let Some(j) = self.world.impulse_joints.get_mut(f.joint, false) {
-                    j.data.set_enabled(false);
-                }
+                self.world.bodies[f.body].set_vels(RigidBodyVelocity::zero(), false);
             }
             self.grip = GripState::Open;
         }
@@ -579,14 +581,11 @@ impl Workcell {
             return;
         }
         let palm_inv = self.world.bodies[self.palm].position().inverse();
+        self.set_fingers_dynamic(false, false);
         for f in &mut self.fingers {
             let b = &mut self.world.bodies[f.body];
             f.parked_local = palm_inv * *b.position();
-            b.set_body_type(RigidBodyType::KinematicPositionBased, false);
             b.set_vels(RigidBodyVelocity::zero(), false);
-            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, false) {
-                j.data.set_enabled(false);
-            }
         }
         self.fingers_parked = true;
     }
@@ -595,17 +594,12 @@ impl Workcell {
         if !std::mem::take(&mut self.fingers_parked) {
             return;
         }
+        self.set_fingers_dynamic(true, true);
         for f in &self.fingers {
             let palm = &self.world.bodies[self.palm];
-            let at = self.world.bodies[f.body].translation();
             // Carried along with the palm, as the servo held it.
-            let carried = RigidBodyVelocity::new(palm.velocity_at_point(at), palm.angvel());
-            let b = &mut self.world.bodies[f.body];
-            b.set_body_type(RigidBodyType::Dynamic, true);
-            b.set_vels(carried, true);
-            if let Some(j) = self.world.impulse_joints.get_mut(f.joint, true) {
-                j.data.set_enabled(true);
-            }
+            let carried = RigidBodyVelocity::new(palm.velocity_at_point(self.world.bodies[f.body].translation()), palm.angvel());
+            self.world.bodies[f.body].set_vels(carried, true);
         }
     }
 
