@@ -123,8 +123,6 @@ fn status(r: Refusal) -> Status {
     }
 }
 
-
-
 fn check_phase(v: i32) -> Result<AirlPhaseKind, Status> {
     phase_from_proto(v).ok_or_else(|| Status::invalid_argument(format!("phase {v} is not an AIRL phase (expected AIRL_PHASE_PICK = 1 or AIRL_PHASE_PLACE = 2)")))
 }
