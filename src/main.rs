@@ -33,8 +33,15 @@ enum Command {
     Ctl(roles::CtlArgs),
     /// Evaluate a policy: success rates with 95% intervals, episode length, safety violations.
     Eval {
-        #[arg(long, value_enum, default_value = "expert")]
-        policy: Policy,
+        /// `expert` (the blind production expert), `expert-sensing` (the expert that reads the
+        /// held pallet's offset), or a saved policy file (`runs/<run>/bc/policy.pt`, ...): its
+        /// mean action, deterministic, on the expert's seeds and randomisation.
+        #[arg(long, default_value = "expert")]
+        policy: String,
+        /// The observation layout to feed a policy file (default: the one it was trained on); a
+        /// file of another layout is refused, naming both.
+        #[arg(long)]
+        layout: Option<String>,
         /// `smooth`, `worn`, `harsh`, or a path to a scenario .toml.
         #[arg(long, default_value = "smooth")]
         scenario: String,
@@ -55,6 +62,23 @@ enum Command {
         episodes: i64,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
         seed: i64,
+        /// The observation layout to record (`thesis`, `thesis+target`, `contact`, `sensing`,
+        /// each optionally with `:scaled`); default: the scenario's.
+        #[arg(long)]
+        layout: Option<String>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Behaviour cloning from demonstration files into a policy file (what the `bc` phase does,
+    /// in one process): one policy for every dataset given.
+    Bc {
+        /// Demonstration files (`pnp demos` output), all of one layout.
+        #[arg(long = "demos", required = true, num_args = 1..)]
+        demos: Vec<PathBuf>,
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         #[arg(long)]
         out: PathBuf,
     },
@@ -148,6 +172,26 @@ fn scenario(name: &str) -> Result<WorkcellConfig> {
     WorkcellConfig::scenario(name).with_context(|| format!("--scenario {name}"))
 }
 
+/// `pnp eval --policy FILE`: the saved actor-critic's mean action, on one libtorch thread.
+fn evaluate_policy_file(path: &std::path::Path, layout: Option<&str>, mut cfg: WorkcellConfig, episodes: u64, seed: u64, bar: &ProgressBar) -> Result<EvalReport> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading the policy {}", path.display()))?;
+    let (header, _) = pnp_common::nets::checkpoint::decode_net(path, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
+    let name = layout.unwrap_or(&header.layout_name).to_string();
+    let obs_layout = pnp_actor::task::obs::layout(&name).with_context(|| format!("--layout: unknown observation layout `{name}` (known: {:?}, each optionally with `:scaled`)", pnp_actor::task::obs::LAYOUT_NAMES))?;
+    let net = pnp_common::nets::load_actor_critic_bytes(path, &bytes, &obs_layout, tch::Device::Cpu)?;
+    cfg.task.obs_layout = name;
+    cfg.validate().context("the evaluation's workcell config")?;
+    tch::set_num_threads(1);
+    let d = obs_layout.dim() as i64;
+    let act = |obs: &[f32]| -> Vec<f32> {
+        tch::no_grad(|| {
+            let o = tch::Tensor::from_slice(obs).view([1, d]);
+            Vec::<f32>::try_from(net.policy.mean(&o).flatten(0, -1)).expect("f32 action")
+        })
+    };
+    Ok(pnp_actor::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, act, |done, _| bar.set_position(done))?)
+}
+
 fn progress_bar(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(
@@ -182,12 +226,18 @@ fn run(cli: Cli) -> Result<()> {
         Command::Discriminator(a) => roles::discriminator(a)?,
         Command::Actor(a) => roles::actor(a)?,
         Command::Ctl(a) => roles::ctl(a)?,
-        Command::Eval { policy: Policy::Expert, scenario: s, episodes, seed, json } => {
+        Command::Eval { policy, layout, scenario: s, episodes, seed, json } => {
             let episodes = positive("episodes", episodes)?;
             let seed = non_negative("seed", seed)?;
             let cfg = scenario(&s)?;
-            let bar = progress_bar(episodes, &format!("eval expert {s}"));
-            let report = pnp_actor::eval::evaluate_expert(cfg, episodes, seed, |done, _| bar.set_position(done))?;
+            let bar = progress_bar(episodes, &format!("eval {policy} {s}"));
+            let report = match policy.as_str() {
+                "expert" | "expert-sensing" => {
+                    let expert = pnp_actor::expert::ExpertConfig { sensing: policy == "expert-sensing", ..Default::default() };
+                    pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, |done, _| bar.set_position(done))?
+                }
+                file => evaluate_policy_file(std::path::Path::new(file), layout.as_deref(), cfg, episodes, seed, &bar)?,
+            };
             bar.finish_and_clear();
             if json {
                 println!("{}", serde_json::to_string(&report)?);
@@ -195,10 +245,14 @@ fn run(cli: Cli) -> Result<()> {
                 print_eval_table(&report);
             }
         }
-        Command::Demos { phase, scenario: s, episodes, seed, out } => {
+        Command::Demos { phase, scenario: s, episodes, seed, layout, out } => {
             let episodes = positive("episodes", episodes)?;
             let seed = non_negative("seed", seed)?;
-            let cfg = scenario(&s)?;
+            let mut cfg = scenario(&s)?;
+            if let Some(l) = layout {
+                cfg.task.obs_layout = l;
+                cfg.validate().context("--layout")?;
+            }
             let phase = match phase {
                 Phase::Pick => DemoPhase::Pick,
                 Phase::Place => DemoPhase::Place,
@@ -226,6 +280,23 @@ fn run(cli: Cli) -> Result<()> {
                 data.meta().layout.name,
                 data.meta().layout.hash()
             );
+        }
+        Command::Bc { demos, steps, seed, out } => {
+            let mut data = pnp_learner::bc::BcData::default();
+            let mut layout: Option<pnp_common::ObsLayout> = None;
+            for f in &demos {
+                let ds = pnp_common::dataset::DemoDataset::read(f, layout.as_ref())?;
+                layout.get_or_insert_with(|| ds.meta().layout.clone());
+                data.add(&ds);
+            }
+            let layout = layout.expect("at least one dataset");
+            let spec = pnp_common::runspec::default_run_spec();
+            let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), layout.dim(), pnp_actor::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
+            let cfg = pnp_learner::bc::BcConfig { gradient_steps: steps, ..Default::default() };
+            let t0 = std::time::Instant::now();
+            let stats = pnp_learner::bc::clone_policy(&mut ppo, &data, &cfg, seed)?;
+            ppo.save_nets(&out, &layout)?;
+            println!("{}", serde_json::to_string(&serde_json::json!({ "out": out, "layout": layout.name, "wall_s": t0.elapsed().as_secs_f64(), "stats": stats }))?);
         }
         Command::Bench { what: BenchWhat::Env { scenario: s, steps, k, json } } => {
             let steps = positive("steps", steps)?;

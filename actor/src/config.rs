@@ -287,7 +287,7 @@ impl Default for WearConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TaskConfig {
-    /// `thesis`, `thesis+target` or `contact`.
+    /// `thesis`, `thesis+target`, `contact` or `sensing`, optionally with `:scaled`.
     pub obs_layout: String,
     /// `fixed_horizon` (AIRL: always the full horizon) or `terminate_on_success` (stage 2).
     pub episode_mode: EpisodeMode,
@@ -306,6 +306,28 @@ pub struct TaskConfig {
     pub displacement_window_steps: u32,
     /// Which pallet is active: `random` per episode, or a fixed index.
     pub active_pallet: ActivePallet,
+    /// The noise of the sensed values of the `sensing` layout.
+    pub sensor_noise: SensorNoise,
+}
+
+/// A real cell's sensors (the `sensing` layout): the held pallet's offset read from the centric
+/// fingers' encoders or a wrist camera (about a millimetre), and force from the servo currents
+/// or a wrist force sensor (a few per cent plus a floor).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SensorNoise {
+    /// Gaussian noise on each axis of the held pallet's offset.
+    pub held_offset_sigma_m: f64,
+    /// Gaussian noise relative to the force.
+    pub force_relative_sigma: f64,
+    /// A half-normal floor added to each force reading.
+    pub force_sigma_n: f64,
+}
+
+impl Default for SensorNoise {
+    fn default() -> Self {
+        Self { held_offset_sigma_m: 0.001, force_relative_sigma: 0.02, force_sigma_n: 5.0 }
+    }
 }
 
 impl Default for TaskConfig {
@@ -322,6 +344,7 @@ impl Default for TaskConfig {
             displaced_tolerance_m: 0.005,
             displacement_window_steps: 5,
             active_pallet: ActivePallet::Random,
+            sensor_noise: SensorNoise::default(),
         }
     }
 }
@@ -517,7 +540,7 @@ impl WorkcellConfig {
         if w.friction_range[0] > w.friction_range[1] || w.friction_range[0] < 0.0 {
             return bad("wear.friction_range", format!("must be 0 <= lo <= hi, got {:?}", w.friction_range));
         }
-        if !crate::task::obs::LAYOUT_NAMES.contains(&self.task.obs_layout.as_str()) {
+        if !crate::task::obs::is_known(&self.task.obs_layout) {
             return bad("task.obs_layout", format!("unknown layout `{}` (known: {:?})", self.task.obs_layout, crate::task::obs::LAYOUT_NAMES));
         }
         if let ActivePallet::Fixed(i) = self.task.active_pallet {

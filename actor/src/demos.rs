@@ -14,10 +14,12 @@ use crate::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions, StepInfo};
 use pnp_common::dataset::{DatasetError, DemoDataset, DemoMeta, DemoPhase, Episode, Outcome};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, Normal, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-/// The noise injected into demonstrations (thesis 4.1.1).
+/// The noise injected into demonstrations (thesis 4.1.1), in every action dimension, so that
+/// the demonstrator is stochastic as AIRL assumes and its occupancy covers the states around its
+/// path (what behaviour cloning needs to recover from its own small errors).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DemoNoise {
@@ -25,17 +27,37 @@ pub struct DemoNoise {
     pub start_offset_m: f64,
     /// Gaussian noise on the recorded observation's positions and errors.
     pub obs_sigma_m: f64,
-    /// Largest action jitter (normalised units) far from the grip and place points.
-    pub action_jitter: f64,
-    /// The jitter ramps from zero at the grip/place point to full at this distance.
+    /// Standard deviation (normalised units) of the action noise on x, y, z and phi far from the
+    /// grip and place points. The noise is a first-order autoregressive process per dimension
+    /// (correlation `action_correlation` from step to step), so it moves the arm off the
+    /// expert's path instead of averaging out in the servo.
+    pub action_sigma: [f64; 4],
+    /// Step-to-step correlation of the action noise, in [0, 1).
+    pub action_correlation: f64,
+    /// The noise ramps from `near_fraction` of its size at the grip/place point to full at this
+    /// distance (less noise where precision matters, which also tells the discriminator which
+    /// points matter).
     pub jitter_ramp_m: f64,
+    pub near_fraction: f64,
+    /// Each change of the grip command takes effect up to this many steps late (uniform): noise
+    /// on the grip's timing.
+    pub grip_delay_steps: u32,
     /// Extra dwell after closing, uniform in [0, this] (the pick-to-place transition).
     pub transition_dwell_s: f64,
 }
 
 impl Default for DemoNoise {
     fn default() -> Self {
-        Self { start_offset_m: 0.05, obs_sigma_m: 0.001, action_jitter: 0.01, jitter_ramp_m: 0.3, transition_dwell_s: 0.8 }
+        Self {
+            start_offset_m: 0.05,
+            obs_sigma_m: 0.001,
+            action_sigma: [0.02, 0.01, 0.02, 0.02],
+            action_correlation: 0.8,
+            jitter_ramp_m: 0.3,
+            near_fraction: 0.1,
+            grip_delay_steps: 3,
+            transition_dwell_s: 0.8,
+        }
     }
 }
 
@@ -93,7 +115,9 @@ pub struct DemoRecorder {
     noise: DemoNoise,
     env: PnpEnv,
     expert: Expert,
-    noisy: Vec<bool>,
+    /// Per feature: the observation noise's scale (0 where no noise is added; 1 / scale in a
+    /// scaled layout, so the noise is `obs_sigma_m` in metres).
+    noisy: Vec<f64>,
 }
 
 impl DemoRecorder {
@@ -104,7 +128,12 @@ impl DemoRecorder {
             .obs_layout()
             .features
             .iter()
-            .map(|f| matches!(f.as_str(), "ee_x" | "ee_y" | "ee_z" | "e_pick" | "e_place"))
+            .map(|f| {
+                let mut parts = f.split('~');
+                let base = parts.next().unwrap_or_default();
+                let scale: f64 = parts.nth(1).and_then(|s| s.parse().ok()).unwrap_or(1.0);
+                if matches!(base, "ee_x" | "ee_y" | "ee_z" | "e_pick" | "e_place") { 1.0 / scale } else { 0.0 }
+            })
             .collect();
         Ok(Self { cfg, phase, noise, env, expert: Expert::new(ExpertConfig::default()), noisy })
     }
@@ -157,8 +186,18 @@ impl DemoRecorder {
         env.observe(&mut obs[..d]);
         stage[0] = env.info().stage;
         let mut hold: Option<[f32; ACT_DIM]> = None;
+        let mut ar = [0f64; 4];
+        let rho = noise.action_correlation.clamp(0.0, 0.999);
+        let innovation = (1.0 - rho * rho).sqrt();
+        // The grip command in effect, and the steps left before a pending change takes effect.
+        let mut grip_applied: Option<f32> = None;
+        let mut grip_wait = 0u32;
         for t in 0..horizon {
             let mut a = expert.act(env);
+            for (n, s) in ar.iter_mut().zip(noise.action_sigma) {
+                let e: f64 = StandardNormal.sample(&mut rng);
+                *n = rho * *n + innovation * s * e;
+            }
             // The pick phase ends above the pick: from then on the expert holds still.
             if phase == DemoPhase::Pick && !expert.state().in_pick_phase() || expert.state() == Waypoint::Done {
                 a = *hold.get_or_insert(a);
@@ -166,9 +205,27 @@ impl DemoRecorder {
                 let (pick, place) = env.targets();
                 let ee = env.cell().flange_pose().translation.vector;
                 let dist = (ee - pick).norm().min((ee - place).norm());
-                let amp = noise.action_jitter * (dist / noise.jitter_ramp_m).clamp(0.0, 1.0);
-                for x in a.iter_mut().take(3) {
-                    *x = (*x + sym(&mut rng, amp) as f32).clamp(-1.0, 1.0);
+                let f = noise.near_fraction + (1.0 - noise.near_fraction) * (dist / noise.jitter_ramp_m).clamp(0.0, 1.0);
+                for (x, n) in a.iter_mut().zip(ar) {
+                    *x = (*x + (f * n) as f32).clamp(-1.0, 1.0);
+                }
+                let g = a[4];
+                match grip_applied {
+                    Some(prev) if prev != g => {
+                        if grip_wait == 0 && noise.grip_delay_steps > 0 {
+                            grip_wait = rng.random_range(0..=noise.grip_delay_steps) + 1;
+                        }
+                        grip_wait = grip_wait.saturating_sub(1);
+                        if grip_wait == 0 {
+                            grip_applied = Some(g);
+                        } else {
+                            a[4] = prev;
+                        }
+                    }
+                    _ => {
+                        grip_applied = Some(g);
+                        grip_wait = 0;
+                    }
                 }
             }
             acts[t * ACT_DIM..(t + 1) * ACT_DIM].copy_from_slice(&a);
@@ -179,8 +236,9 @@ impl DemoRecorder {
         }
         if noise.obs_sigma_m > 0.0 {
             for (i, o) in obs.iter_mut().enumerate() {
-                if self.noisy[i % d] {
-                    *o += gauss.sample(&mut rng) as f32;
+                let k = self.noisy[i % d];
+                if k != 0.0 {
+                    *o += (k * gauss.sample(&mut rng)) as f32;
                 }
             }
         }

@@ -110,16 +110,23 @@ pub fn expert_episode(env: &mut PnpEnv, expert: &mut Expert, seed: u64, obs: &mu
 
 /// Evaluates the expert for `episodes` episodes with seeds `seed, seed + 1, ...`, calling
 /// `progress` after each. Episodes end on success (the seat check) or at the horizon.
-pub fn evaluate_expert(
+pub fn evaluate_expert(cfg: WorkcellConfig, episodes: u64, seed: u64, progress: impl FnMut(u64, &Tally)) -> Result<EvalReport, CellError> {
+    evaluate_expert_with(cfg, ExpertConfig::default(), episodes, seed, progress)
+}
+
+/// As [`evaluate_expert`] with an expert config (the sensing expert: `sensing = true`).
+pub fn evaluate_expert_with(
     mut cfg: WorkcellConfig,
+    expert_cfg: ExpertConfig,
     episodes: u64,
     seed: u64,
     mut progress: impl FnMut(u64, &Tally),
 ) -> Result<EvalReport, CellError> {
     cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
     let scenario = cfg.scenario.clone();
+    let name = if expert_cfg.sensing { "expert-sensing" } else { "expert" };
     let mut env = PnpEnv::new(cfg)?;
-    let mut expert = Expert::new(ExpertConfig::default());
+    let mut expert = Expert::new(expert_cfg);
     let mut obs = vec![0.0; env.obs_dim()];
     let mut tally = Tally::default();
     let t0 = std::time::Instant::now();
@@ -128,7 +135,43 @@ pub fn evaluate_expert(
         tally.add(&info);
         progress(e + 1, &tally);
     }
-    Ok(tally.report("expert", &scenario, seed, t0.elapsed().as_secs_f64()))
+    Ok(tally.report(name, &scenario, seed, t0.elapsed().as_secs_f64()))
+}
+
+/// Evaluates a policy given as a function from the observation to the normalised action
+/// (deterministic: a learned policy's mean), on the expert's seeds and randomisation: episode i
+/// is reset with `seed + i` from home, and ends on the seat check or at the horizon, as in the
+/// cluster's `eval` phase. Actions are clipped to [-1, 1] as the actors clip them.
+pub fn evaluate_policy(
+    mut cfg: WorkcellConfig,
+    name: &str,
+    episodes: u64,
+    seed: u64,
+    mut policy: impl FnMut(&[f32]) -> Vec<f32>,
+    mut progress: impl FnMut(u64, &Tally),
+) -> Result<EvalReport, CellError> {
+    cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
+    let scenario = cfg.scenario.clone();
+    let mut env = PnpEnv::new(cfg)?;
+    let d = env.obs_dim();
+    let (mut obs, mut next) = (vec![0f32; d], vec![0f32; d]);
+    let mut tally = Tally::default();
+    let t0 = std::time::Instant::now();
+    for e in 0..episodes {
+        env.reset(seed.wrapping_add(e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
+        env.observe(&mut obs);
+        loop {
+            let a: Vec<f32> = policy(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            let out = env.step(&a, &mut next)?;
+            if out.terminated || out.truncated {
+                tally.add(&out.info);
+                break;
+            }
+            obs.copy_from_slice(&next);
+        }
+        progress(e + 1, &tally);
+    }
+    Ok(tally.report(name, &scenario, seed, t0.elapsed().as_secs_f64()))
 }
 
 #[cfg(test)]

@@ -29,6 +29,10 @@ pub struct ExpertConfig {
     pub release_dwell_s: f64,
     /// Tries at the grip before giving up.
     pub grip_attempts: u32,
+    /// The sensing expert: it reads the held pallet's offset from a centred grip (the `sensing`
+    /// layout's sensor, noise included) and shifts its place waypoints by it, so that the pallet,
+    /// not the flange, lands on the seat. Off: the blind production expert.
+    pub sensing: bool,
 }
 
 impl Default for ExpertConfig {
@@ -44,6 +48,7 @@ impl Default for ExpertConfig {
             close_dwell_s: 1.2,
             release_dwell_s: 1.5,
             grip_attempts: 2,
+            sensing: false,
         }
     }
 }
@@ -84,11 +89,13 @@ pub struct Expert {
     attempts: u32,
     /// Extra dwell added at the pick-to-place transition (demonstration noise, thesis 4.1.1).
     pub extra_close_dwell_s: f64,
+    /// The sensing expert's running estimate of the held pallet's offset (xy).
+    held_offset: [f64; 2],
 }
 
 impl Expert {
     pub fn new(cfg: ExpertConfig) -> Self {
-        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0 }
+        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2] }
     }
 
     /// Starts an episode: from home, or (holding) from above the pick.
@@ -96,6 +103,7 @@ impl Expert {
         self.state = if env.info().stage >= 1 { Waypoint::PassThrough } else { Waypoint::AbovePick };
         self.entered_s = env.cell().time_s();
         self.attempts = 0;
+        self.held_offset = [0.0; 2];
         let (pick, place) = env.targets();
         let arm = env.cell().arm();
         let reach = |p: Vector3<f64>, z: f64| match arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z) {
@@ -117,7 +125,11 @@ impl Expert {
 
     /// The waypoint's flange target and the grip command.
     pub fn waypoint(&self, env: &PnpEnv, w: Waypoint) -> (Vector3<f64>, bool) {
-        let (pick, place) = env.targets();
+        let (pick, mut place) = env.targets();
+        if self.cfg.sensing {
+            place.x -= self.held_offset[0];
+            place.y -= self.held_offset[1];
+        }
         let c = &self.cfg;
         let up = |p: Vector3<f64>, dz: f64| Vector3::new(p.x, p.y, p.z + dz);
         let at_z = |p: Vector3<f64>, z: f64| Vector3::new(p.x, p.y, z);
@@ -150,6 +162,13 @@ impl Expert {
     /// Advances the state machine on the current state of `env` and returns the action for the
     /// next step, normalised like the policy's.
     pub fn act(&mut self, env: &PnpEnv) -> [f32; ACT_DIM] {
+        if self.cfg.sensing && env.cell().grip_state() == crate::cell::GripState::Holding {
+            // A running mean of the noisy readings while carrying (about 10 steps).
+            let o = env.sensed_held_offset();
+            for (e, x) in self.held_offset.iter_mut().zip(o) {
+                *e += 0.1 * (x - *e);
+            }
+        }
         let now = env.cell().time_s();
         let ee = env.cell().flange_pose().translation.vector;
         let stage = env.info().stage;

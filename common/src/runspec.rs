@@ -40,12 +40,16 @@ pub fn thesis_run_spec() -> RunSpec {
 // ---------------------------------------------------------------------------------------------
 // Phases
 
-/// The five phases of a run, in pipeline order.
+/// The phases of a run, in pipeline order. `bc` is optional: a run may go from `demos` straight
+/// to `airl-pick` (AIRL from scratch, the thesis's protocol).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Phase {
     /// Expert demonstrations with noise, pick and place episodes.
     Demos,
+    /// Behaviour cloning on the pick and place demonstrations: one policy for both, the warm
+    /// start of every later phase.
+    Bc,
     /// Stage 1 AIRL for the pick: reward net and initial pick policy.
     AirlPick,
     /// Stage 1 AIRL for the place: reward net and initial place policy.
@@ -58,11 +62,12 @@ pub enum Phase {
 
 impl Phase {
     /// All phases in pipeline order.
-    pub const ALL: [Phase; 5] = [Phase::Demos, Phase::AirlPick, Phase::AirlPlace, Phase::Stage2, Phase::Eval];
+    pub const ALL: [Phase; 6] = [Phase::Demos, Phase::Bc, Phase::AirlPick, Phase::AirlPlace, Phase::Stage2, Phase::Eval];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Phase::Demos => "demos",
+            Phase::Bc => "bc",
             Phase::AirlPick => "airl-pick",
             Phase::AirlPlace => "airl-place",
             Phase::Stage2 => "stage2",
@@ -73,6 +78,30 @@ impl Phase {
     /// Position in the pipeline, 0 for `demos`.
     pub fn index(self) -> usize {
         self as usize
+    }
+
+    /// The phase's number in seed derivation: the order the phases were introduced in, so that
+    /// adding `bc` changed no other phase's seed (seeds are recorded in artifacts).
+    pub fn seed_index(self) -> usize {
+        match self {
+            Phase::Demos => 0,
+            Phase::AirlPick => 1,
+            Phase::AirlPlace => 2,
+            Phase::Stage2 => 3,
+            Phase::Eval => 4,
+            Phase::Bc => 5,
+        }
+    }
+
+    /// The phase whose artifacts this one needs before it can start (`bc` may be skipped).
+    pub fn feeds_from(self) -> Option<Phase> {
+        match self {
+            Phase::Demos => None,
+            Phase::Bc | Phase::AirlPick => Some(Phase::Demos),
+            Phase::AirlPlace => Some(Phase::AirlPick),
+            Phase::Stage2 => Some(Phase::AirlPlace),
+            Phase::Eval => Some(Phase::Stage2),
+        }
     }
 
     /// Whether the phase trains a policy with PPO (and so needs whole rollouts).
@@ -101,6 +130,10 @@ fn all_phases() -> Vec<Phase> {
     Phase::ALL.to_vec()
 }
 
+fn yes() -> bool {
+    true
+}
+
 // ---------------------------------------------------------------------------------------------
 // Sections
 
@@ -117,6 +150,10 @@ pub enum ObsLayoutName {
     /// `thesis+target` plus the active pallet's displacement and the gripper's contact force.
     #[serde(rename = "contact")]
     Contact,
+    /// `thesis+target` plus what a real cell senses: the held pallet's offset from a centred
+    /// grip, the gripper's force and the forbidden-contact force, each with sensor noise.
+    #[serde(rename = "sensing")]
+    Sensing,
 }
 
 impl ObsLayoutName {
@@ -125,6 +162,7 @@ impl ObsLayoutName {
             ObsLayoutName::Thesis => "thesis",
             ObsLayoutName::ThesisTarget => "thesis+target",
             ObsLayoutName::Contact => "contact",
+            ObsLayoutName::Sensing => "sensing",
         }
     }
 }
@@ -135,6 +173,7 @@ impl ObsLayoutName {
 #[serde(default, deny_unknown_fields)]
 pub struct Scenarios {
     pub demos: String,
+    pub bc: String,
     #[serde(rename = "airl-pick")]
     pub airl_pick: String,
     #[serde(rename = "airl-place")]
@@ -148,6 +187,7 @@ impl Default for Scenarios {
     fn default() -> Self {
         Self {
             demos: "smooth".into(),
+            bc: "smooth".into(),
             airl_pick: "smooth".into(),
             airl_place: "smooth".into(),
             stage2: "worn".into(),
@@ -160,6 +200,7 @@ impl Scenarios {
     pub fn of(&self, phase: Phase) -> &str {
         match phase {
             Phase::Demos => &self.demos,
+            Phase::Bc => &self.bc,
             Phase::AirlPick => &self.airl_pick,
             Phase::AirlPlace => &self.airl_place,
             Phase::Stage2 => &self.stage2,
@@ -178,6 +219,8 @@ pub struct Seeds {
     pub base: u64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub demos: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bc: Option<u64>,
     #[serde(rename = "airl-pick", skip_serializing_if = "Option::is_none")]
     pub airl_pick: Option<u64>,
     #[serde(rename = "airl-place", skip_serializing_if = "Option::is_none")]
@@ -190,7 +233,7 @@ pub struct Seeds {
 
 impl Default for Seeds {
     fn default() -> Self {
-        Self { base: 1, demos: None, airl_pick: None, airl_place: None, stage2: None, eval: None }
+        Self { base: 1, demos: None, bc: None, airl_pick: None, airl_place: None, stage2: None, eval: None }
     }
 }
 
@@ -200,12 +243,13 @@ impl Seeds {
     pub fn of(&self, phase: Phase) -> u64 {
         let given = match phase {
             Phase::Demos => self.demos,
+            Phase::Bc => self.bc,
             Phase::AirlPick => self.airl_pick,
             Phase::AirlPlace => self.airl_place,
             Phase::Stage2 => self.stage2,
             Phase::Eval => self.eval,
         };
-        given.unwrap_or_else(|| splitmix64(self.base ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(phase.index() as u64 + 1))))
+        given.unwrap_or_else(|| splitmix64(self.base ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(phase.seed_index() as u64 + 1))))
     }
 }
 
@@ -293,6 +337,33 @@ impl Default for Demos {
 }
 
 /// Stage 1 AIRL (phases `airl-pick`, `airl-place`), under imitation's names.
+/// Behaviour cloning (the `bc` phase): the policy's mean regressed on the demonstrators'
+/// actions, pick and place datasets together; then the log-std set per action dimension.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Bc {
+    /// Adam steps on minibatches of `batch_size` transitions.
+    pub gradient_steps: usize,
+    pub batch_size: usize,
+    /// Adam's step size, decayed linearly to a tenth over the steps.
+    pub learning_rate: f64,
+    /// The policy's log-std per action dimension (x, y, z, phi, g) after cloning. Empty: the log
+    /// of each dimension's residual standard deviation on the demonstrations, clamped to
+    /// [-5, 0] (what the clone gets wrong is what PPO should explore).
+    pub log_std_init: Vec<f64>,
+    /// Transitions held out to report the clone's validation error, as a fraction.
+    pub validation_fraction: f64,
+    /// PPO updates at the start of each later phase that fit only the value net, so that the
+    /// first policy-gradient steps use a value baseline of the cloned policy, not a random one.
+    pub value_warmup_updates: u64,
+}
+
+impl Default for Bc {
+    fn default() -> Self {
+        Self { gradient_steps: 20_000, batch_size: 256, learning_rate: 1e-3, log_std_init: Vec::new(), validation_fraction: 0.05, value_warmup_updates: 3 }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Airl {
@@ -492,12 +563,18 @@ pub struct RunSpec {
     pub scenario: Scenarios,
     #[serde(default)]
     pub observation_layout: ObsLayoutName,
+    /// The fixed affine input map of the layout's `:scaled` form (every feature to about
+    /// [-1, 1]); off reproduces the thesis's raw inputs.
+    #[serde(default = "yes")]
+    pub observation_scaling: bool,
     #[serde(default)]
     pub seeds: Seeds,
     #[serde(default)]
     pub cluster: Cluster,
     #[serde(default)]
     pub demos: Demos,
+    #[serde(default)]
+    pub bc: Bc,
     #[serde(default)]
     pub airl: Airl,
     #[serde(default)]
@@ -614,6 +691,12 @@ impl RunSpec {
     }
 
     /// Whether the run includes `phase`.
+    /// The observation layout's full name, as the workcell takes it (`sensing:scaled`).
+    pub fn layout_name(&self) -> String {
+        let base = self.observation_layout.as_str();
+        if self.observation_scaling { format!("{base}:scaled") } else { base.to_string() }
+    }
+
     pub fn runs(&self, phase: Phase) -> bool {
         self.phases.contains(&phase)
     }
@@ -649,11 +732,12 @@ impl RunSpec {
             return invalid("phases", "`phases` must name at least one phase");
         };
         for pair in self.phases.windows(2) {
-            if pair[1].index() != pair[0].index() + 1 {
+            let next_ok = pair[1].index() == pair[0].index() + 1 || (pair[0] == Phase::Demos && pair[1] == Phase::AirlPick);
+            if !next_ok {
                 return invalid(
                     "phases",
                     format!(
-                        "`phases` must be a contiguous part of demos, airl-pick, airl-place, stage2, eval in that order, got `{}` after `{}`",
+                        "`phases` must be a contiguous part of demos, bc, airl-pick, airl-place, stage2, eval in that order (only `bc` may be left out), got `{}` after `{}`",
                         pair[1], pair[0]
                     ),
                 );
@@ -675,6 +759,7 @@ impl RunSpec {
         let given = [
             ("base", Some(seeds.base)),
             ("demos", seeds.demos),
+            ("bc", seeds.bc),
             ("airl-pick", seeds.airl_pick),
             ("airl-place", seeds.airl_place),
             ("stage2", seeds.stage2),
@@ -793,6 +878,21 @@ impl RunSpec {
                 if n == 0 {
                     return invalid(&format!("demos.{key}"), format!("`demos.{key}` must be at least 1, got 0"));
                 }
+            }
+        }
+        if self.runs(Phase::Bc) {
+            let b = &self.bc;
+            if b.gradient_steps == 0 || b.batch_size == 0 {
+                return invalid("bc.gradient_steps", "`bc.gradient_steps` and `bc.batch_size` must be at least 1");
+            }
+            if !positive(b.learning_rate) {
+                return invalid("bc.learning_rate", format!("`bc.learning_rate` must be positive, got {}", b.learning_rate));
+            }
+            if !(b.log_std_init.is_empty() || b.log_std_init.len() == 5) || b.log_std_init.iter().any(|x| !x.is_finite()) {
+                return invalid("bc.log_std_init", format!("`bc.log_std_init` must be empty or 5 finite numbers (x, y, z, phi, g), got {:?}", b.log_std_init));
+            }
+            if !(0.0..0.5).contains(&b.validation_fraction) {
+                return invalid("bc.validation_fraction", format!("`bc.validation_fraction` must be in [0, 0.5), got {}", b.validation_fraction));
             }
         }
         if self.runs(Phase::AirlPick) || self.runs(Phase::AirlPlace) {

@@ -6,6 +6,7 @@
 //! processes, sockets and timers belong to the services around it.
 
 pub mod bench;
+pub mod bc;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;

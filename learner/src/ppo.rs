@@ -162,6 +162,9 @@ pub struct Ppo {
     pub counters: Counters,
     /// The training length the learning-rate schedule spans, environment steps.
     pub total_timesteps: u64,
+    /// While set, updates fit only the value net (the policy's loss is not back-propagated):
+    /// the value warm-up after behaviour cloning. Not saved; the phase sets it per update.
+    pub freeze_policy: bool,
 }
 
 impl Ppo {
@@ -191,6 +194,7 @@ impl Ppo {
             reward_norm,
             counters: Counters::default(),
             total_timesteps,
+            freeze_policy: false,
         })
     }
 
@@ -359,7 +363,7 @@ impl Ppo {
                     jobs.send(mb.shallow_clone()).expect("value-loss worker alive");
                     let (policy_loss, entropy_loss, approx_kl, clip_fraction) = policy_terms(&self.policy, &mb, &cfg);
                     let kl_stop = cfg.target_kl.is_some_and(|t| approx_kl.double_value(&[]) > 1.5 * t);
-                    if !kl_stop {
+                    if !kl_stop && !self.freeze_policy {
                         (&policy_loss + cfg.ent_coef * &entropy_loss).backward();
                     }
                     let value_loss = results.recv().expect("value-loss worker alive");
@@ -380,7 +384,11 @@ impl Ppo {
                         break 'epochs;
                     }
                     self.optimizer.zero_grad();
-                    terms.loss.backward();
+                    if self.freeze_policy {
+                        (&terms.value_loss * cfg.vf_coef).backward();
+                    } else {
+                        terms.loss.backward();
+                    }
                 }
                 clip_grad_norm(self.optimizer.params(), cfg.max_grad_norm);
                 self.optimizer.step(lr);

@@ -6,7 +6,7 @@
 //! command, g > 0 closes. The stage flag k is 0 while approaching the pick, 1 once the grip has
 //! engaged, 2 once the pallet is released within tolerance of its place target.
 
-use super::obs::{self, Feature, Signals};
+use super::obs::{self, Features, Signals};
 use super::reward::{self, RewardTerms};
 use crate::CellError;
 use crate::cell::{GripState, ResetSpec, StartState, Workcell, layout, pallet};
@@ -15,6 +15,7 @@ use nalgebra::{Isometry3, Vector3};
 use pnp_common::ObsLayout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
 
 pub const ACT_DIM: usize = 5;
 
@@ -81,8 +82,18 @@ struct Episode {
     displaced: Vec<bool>,
     /// Ring of recent active-pallet positions for the `contact` layout.
     recent_pallet: Vec<Vector3<f64>>,
-    gripper_force_n: f64,
+    /// What the sensors of the `sensing` layout read this step (noise included).
+    sensed: Sensed,
     done: bool,
+}
+
+/// One step's sensor readings (WORKCELL.md "Observation and action"; `task.sensor_noise`).
+#[derive(Debug, Clone, Copy, Default)]
+struct Sensed {
+    gripped: bool,
+    held_offset: [f64; 3],
+    gripper_force_n: f64,
+    contact_force_n: f64,
 }
 
 pub struct PnpEnv {
@@ -90,9 +101,12 @@ pub struct PnpEnv {
     cfg: WorkcellConfig,
     cell: Workcell,
     layout: ObsLayout,
-    features: Vec<Feature>,
+    features: Features,
     ep: Episode,
     seed: u64,
+    /// The sensors' noise, its own stream per episode (seeded from the episode's seed), so that
+    /// the cell's randomisation does not depend on the layout.
+    sensor_rng: ChaCha8Rng,
 }
 
 impl PnpEnv {
@@ -100,7 +114,7 @@ impl PnpEnv {
         let features = obs::features(&cfg.task.obs_layout).expect("validated layout");
         let layout = obs::layout(&cfg.task.obs_layout).expect("validated layout");
         let cell = Workcell::new(cfg.clone())?;
-        let mut env = Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0 };
+        let mut env = Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0, sensor_rng: ChaCha8Rng::seed_from_u64(0) };
         env.reset(0, ResetOptions::default())?;
         Ok(env)
     }
@@ -194,7 +208,48 @@ impl PnpEnv {
             ..Default::default()
         };
         self.seed = seed;
+        self.sensor_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5E45_0A15);
+        self.sense(0.0, 0.0);
         Ok(())
+    }
+
+    /// The held pallet's offset from a centred grip: its position relative to the flange, less
+    /// the nominal offset (the seat below the place target), zero while nothing is held.
+    pub fn held_offset(&self) -> [f64; 3] {
+        if self.cell.grip_state() != GripState::Holding {
+            return [0.0; 3];
+        }
+        let a = self.ep.info.active;
+        let nominal = layout::place_seat(&self.cfg.layout, a) - layout::place_target(&self.cfg.layout, a);
+        let rel = self.cell.pallet_pose(a).translation.vector - self.cell.flange_pose().translation.vector;
+        (rel - nominal).into()
+    }
+
+    /// The sensed values, drawn once per step so that `observe` stays a pure read.
+    pub fn sensed_held_offset(&self) -> [f64; 3] {
+        self.ep.sensed.held_offset
+    }
+
+    fn sense(&mut self, gripper_force_n: f64, contact_force_n: f64) {
+        let gripped = self.cell.grip_state() == GripState::Holding;
+        let true_off = self.held_offset();
+        let n = &self.cfg.task.sensor_noise;
+        let rng = &mut self.sensor_rng;
+        let mut g = || -> f64 { StandardNormal.sample(&mut *rng) };
+        let mut held_offset = [0.0; 3];
+        if gripped {
+            for (o, t) in held_offset.iter_mut().zip(true_off) {
+                *o = t + n.held_offset_sigma_m * g();
+            }
+        }
+        let force = |f: f64, z: f64| (f * (1.0 + n.force_relative_sigma * z)).max(0.0);
+        let (z1, z2, z3, z4) = (g(), g(), g(), g());
+        self.ep.sensed = Sensed {
+            gripped,
+            held_offset,
+            gripper_force_n: force(gripper_force_n, z1) + n.force_sigma_n * z2.abs(),
+            contact_force_n: force(contact_force_n, z3) + n.force_sigma_n * z4.abs(),
+        };
     }
 
     /// The current observation.
@@ -218,8 +273,11 @@ impl PnpEnv {
             e_place,
             active: self.ep.info.active,
             setpoint: setpoint.into(),
+            gripped: self.ep.sensed.gripped,
             pallet_displacement: (now - oldest).into(),
-            gripper_force_n: self.ep.gripper_force_n,
+            gripper_force_n: self.ep.sensed.gripper_force_n,
+            held_offset: self.ep.sensed.held_offset,
+            contact_force_n: self.ep.sensed.contact_force_n,
         }
     }
 
@@ -289,7 +347,6 @@ impl PnpEnv {
         info.episode_steps += 1;
         info.contact_force_n = contacts.forbidden_force_n;
         info.gripper_force_n = contacts.gripper_force_n;
-        self.ep.gripper_force_n = contacts.gripper_force_n;
 
         // Stage transitions and outcomes.
         let pallet_pose = self.cell.pallet_pose(active);
@@ -351,6 +408,7 @@ impl PnpEnv {
         self.ep.recent_pallet.rotate_left(1);
         *self.ep.recent_pallet.last_mut().expect("window of at least one") = pallet_now;
 
+        self.sense(contacts.gripper_force_n, contacts.forbidden_force_n);
         let decided = self.ep.info.seated.is_some();
         let terminated = mode == EpisodeMode::TerminateOnSuccess && decided;
         let truncated = !terminated && self.ep.info.episode_steps >= horizon;

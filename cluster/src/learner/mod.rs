@@ -149,7 +149,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
 
 #[allow(clippy::too_many_arguments)]
 fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec, actors: &Arc<Actors>, progress: &Progress, metrics: &LearnerMetrics, stop: &AtomicBool) -> anyhow::Result<()> {
-    let layout = pnp_actor::task::obs::layout(spec.observation_layout.as_str()).context("observation layout")?;
+    let layout = pnp_actor::task::obs::layout(&spec.layout_name()).context("observation layout")?;
     let hash = LayoutHash::from_hex(&layout.hash()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut sspec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
     sspec.send_timeout = Duration::from_secs(120);

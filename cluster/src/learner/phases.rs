@@ -2,11 +2,14 @@
 //!
 //! - `demos`: actors run the expert with noise, one chunk per episode; the learner writes the
 //!   pick and place datasets (`demos/{pick,place}.safetensors`).
+//! - `bc` (optional): behaviour cloning on both datasets, in the learner (no actors): one policy
+//!   for pick and place (`bc/policy.pt`), the warm start of every later phase.
 //! - `airl-pick`, `airl-place`: AIRL rounds (imitation's order, discriminator/src/rounds.rs):
 //!   actors roll out policy v; the discriminator service labels the rollout with the generator
 //!   reward of its current net and stores it; PPO updates to v+1; the discriminator trains
 //!   against v+1. Writes the policy, the reward net and checkpoints.
-//! - `stage2`: PPO from the airl-pick policy on r = w_env r_env + w_airl g_k(s) (the pick net
+//! - `stage2`: PPO from the newest policy (with `bc`: bc -> airl-pick -> airl-place, one policy
+//!   throughout; without it the thesis's protocol, the airl-pick policy) on r = w_env r_env + w_airl g_k(s) (the pick net
 //!   while the stage flag is 0, the place net after), clipped to +-reward_clip (eq. 3.6).
 //! - `eval`: deterministic episodes of the learned policy and of the expert on the same seeds.
 
@@ -66,7 +69,7 @@ impl RunCtx<'_> {
         let mut cfg = WorkcellConfig::scenario(self.spec.scenario.of(phase)).with_context(|| format!("scenario of phase {}", phase.as_str()))?;
         cfg.task.obs_layout = self.layout.name.clone();
         cfg.task.episode_mode = match phase {
-            Phase::Demos | Phase::AirlPick | Phase::AirlPlace => EpisodeMode::FixedHorizon,
+            Phase::Demos | Phase::Bc | Phase::AirlPick | Phase::AirlPlace => EpisodeMode::FixedHorizon,
             Phase::Stage2 | Phase::Eval => EpisodeMode::TerminateOnSuccess,
         };
         Ok(cfg)
@@ -117,6 +120,7 @@ impl RunCtx<'_> {
 pub fn run_phase(ctx: &mut RunCtx, phase: Phase) -> anyhow::Result<PhaseEnd> {
     match phase {
         Phase::Demos => demos(ctx),
+        Phase::Bc => bc(ctx),
         Phase::AirlPick => airl(ctx, AirlPhaseKind::Pick),
         Phase::AirlPlace => airl(ctx, AirlPhaseKind::Place),
         Phase::Stage2 => stage2(ctx),
@@ -203,6 +207,43 @@ fn collect_episodes(ctx: &RunCtx, n: u64, what: &str) -> anyhow::Result<Option<V
 }
 
 // ---------------------------------------------------------------------------------------------
+// bc
+
+fn bc(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
+    let mut data = pnp_learner::bc::BcData::default();
+    for name in ["demos/pick.safetensors", "demos/place.safetensors"] {
+        let bytes = ctx.load(Phase::Demos, name)?;
+        data.add(&DemoDataset::from_bytes(&bytes, Path::new(name), Some(&ctx.layout))?);
+    }
+    let seed = ctx.spec.seeds.of(Phase::Bc);
+    let mut ppo = Ppo::new(ppo_config(ctx.spec), ctx.layout.dim(), ACT_DIM, seed, 0, Device::Cpu)?;
+    let b = &ctx.spec.bc;
+    let cfg = pnp_learner::bc::BcConfig {
+        gradient_steps: b.gradient_steps,
+        batch_size: b.batch_size,
+        learning_rate: b.learning_rate,
+        log_std_init: b.log_std_init.clone(),
+        validation_fraction: b.validation_fraction,
+    };
+    ctx.progress.episodes("bc", 0, 1);
+    let t0 = Instant::now();
+    let stats = pnp_learner::bc::clone_policy(&mut ppo, &data, &cfg, seed)?;
+    ctx.progress.episodes("bc", 1, 1);
+    ctx.store.save(ctx.run_id, Some(Phase::Bc), "bc/policy.pt", &ppo.encode_nets(&ctx.layout)?)?;
+    let mut scalars: Vec<(String, f64)> = vec![("train_mse".into(), stats.train_mse)];
+    for (i, (m, l)) in stats.validation_mse.iter().zip(&stats.log_std).enumerate() {
+        scalars.push((format!("validation_mse_{i}"), *m));
+        scalars.push((format!("log_std_{i}"), *l));
+    }
+    let refs: Vec<(&str, f64)> = scalars.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+    ctx.scalars(Phase::Bc, b.gradient_steps as i64, &refs);
+    tracing::info!(run = ctx.run_id, transitions = stats.transitions, train_mse = stats.train_mse, secs = t0.elapsed().as_secs_f64(), "behaviour cloning done");
+    let mut summary = serde_json::to_value(&stats)?;
+    summary["wall_s"] = t0.elapsed().as_secs_f64().into();
+    Ok(PhaseEnd::Completed(summary))
+}
+
+// ---------------------------------------------------------------------------------------------
 // PPO phases: the round loop shared by AIRL and stage 2
 
 /// How a phase labels a rollout's rewards and what it does after each PPO update.
@@ -213,11 +254,45 @@ trait Rewards {
     fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>>;
 }
 
-struct Training<'p> {
+struct Training {
     phase: Phase,
     total: u64,
     start: Start,
-    init: Option<&'p dyn Fn(&mut Ppo) -> anyhow::Result<()>>,
+    /// The policy file a fresh phase starts from, and whether it is a behaviour-cloning warm
+    /// start (whose first updates fit only the value net).
+    init: Option<WarmStart>,
+}
+
+struct WarmStart {
+    name: String,
+    bytes: Vec<u8>,
+    from_bc: bool,
+}
+
+/// The policy a PPO phase starts from. With `bc` in the run's lineage every phase continues
+/// the newest policy (one policy for pick and place); without it, the thesis's protocol: AIRL
+/// phases from scratch, stage 2 from the airl-pick policy.
+fn warm_start(ctx: &RunCtx, phase: Phase) -> anyhow::Result<Option<WarmStart>> {
+    let has_bc = ctx.source_of(Phase::Bc).is_ok();
+    let candidates: &[Phase] = match (phase, has_bc) {
+        (Phase::AirlPick, true) => &[Phase::Bc],
+        (Phase::AirlPlace, true) => &[Phase::AirlPick, Phase::Bc],
+        (Phase::Stage2, true) => &[Phase::AirlPlace, Phase::AirlPick, Phase::Bc],
+        (Phase::Stage2, false) => &[Phase::AirlPick],
+        _ => &[],
+    };
+    for &p in candidates {
+        if ctx.source_of(p).is_err() {
+            continue;
+        }
+        let name = format!("{}/policy.pt", p.as_str());
+        let bytes = ctx.load(p, &name).with_context(|| format!("the policy {phase} starts from"))?;
+        return Ok(Some(WarmStart { name, bytes, from_bc: has_bc }));
+    }
+    if phase == Phase::Stage2 {
+        bail!("stage2 needs a policy to start from (airl-pick's, or bc's), and this run's lineage has none");
+    }
+    Ok(None)
 }
 
 fn checkpoint_prefix(phase: Phase) -> String {
@@ -243,12 +318,14 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         }
         None => {
             let mut ppo = Ppo::new(cfg.clone(), ctx.layout.dim(), ACT_DIM, ctx.spec.seeds.of(phase), t.total, Device::Cpu)?;
-            if let Some(init) = t.init {
-                init(&mut ppo)?;
+            if let Some(w) = &t.init {
+                ppo.load_nets_bytes(Path::new(&w.name), &w.bytes, &ctx.layout)?;
+                tracing::info!(run = ctx.run_id, phase = phase.as_str(), from = %w.name, "warm start");
             }
             ppo
         }
     };
+    let warmup = if t.init.as_ref().is_some_and(|w| w.from_bc) { ctx.spec.bc.value_warmup_updates } else { 0 };
     let env = ctx.env_config(phase)?;
     let k = ctx.spec.cluster.workcells_per_actor as u32;
     let sync = ctx.spec.cluster.mode == SyncMode::Sync;
@@ -269,7 +346,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
             return Ok(None);
         };
         for c in &chunks {
-            for (i, f) in c.flags.iter().enumerate() {
+            for f in &c.flags {
                 let f = StepFlags(*f);
                 if f.has(StepFlags::TERMINATED) || f.has(StepFlags::TRUNCATED) {
                     episodes += 1;
@@ -278,7 +355,6 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
                         _ => f.has(StepFlags::SEATED),
                     } as u64;
                 }
-                let _ = i;
             }
         }
         let wait_s = t_wait.elapsed().as_secs_f64();
@@ -290,7 +366,9 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         ppo.compute_advantages(&mut buf);
         let envs_cfg = ppo.config.num_envs;
         ppo.config.num_envs = buf.num_envs;
+        ppo.freeze_policy = ppo.counters.num_updates < warmup;
         let stats = ppo.update(&buf);
+        ppo.freeze_policy = false;
         ppo.config.num_envs = envs_cfg;
         blob = ctx.policy_blob(&ppo)?;
         publish(ctx, &blob)?;
@@ -531,7 +609,8 @@ fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
     let info = retry(ctx, "opening the discriminator phase", || disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, &demos))?;
     tracing::info!(run = ctx.run_id, phase = phase.as_str(), resumed = info.resumed, "discriminator phase open");
     let mut rewards = AirlRewards { disc, kind, reward_net_version: 0, demos, seed };
-    let Some((_, mut summary)) = train_rounds(ctx, Training { phase, total, start, init: None }, &mut rewards)? else { return Ok(PhaseEnd::Stopped) };
+    let init = warm_start(ctx, phase)?;
+    let Some((_, mut summary)) = train_rounds(ctx, Training { phase, total, start, init }, &mut rewards)? else { return Ok(PhaseEnd::Stopped) };
     let (version, blob) = rewards.call(ctx, "fetching the reward net", |d| d.reward_net(ctx.run_id, kind))?.context("the discriminator has no trained reward net")?;
     let view = pnp_proto::WeightBlobView::decode(&blob, &pnp_proto::WeightExpect { kind: reward_kind(kind), layout_hash: ctx.hash, max_bytes: pnp_proto::weights::DEFAULT_MAX_WEIGHT_BYTES })?;
     ctx.store.save(ctx.run_id, Some(phase), &format!("{}/reward-net.safetensors", phase.as_str()), view.payload)?;
@@ -593,11 +672,9 @@ fn stage2(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
         Ok(pnp_common::nets::load_reward_net_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?)
     };
     let mut rewards = Stage2Rewards { pick: load_net(ctx, Phase::AirlPick)?, place: load_net(ctx, Phase::AirlPlace)? };
-    let init_bytes = ctx.load(Phase::AirlPick, "airl-pick/policy.pt")?;
-    let layout = ctx.layout.clone();
-    let init = move |ppo: &mut Ppo| ppo.load_nets_bytes(Path::new("airl-pick/policy.pt"), &init_bytes, &layout);
+    let init = warm_start(ctx, Phase::Stage2)?;
     let total = ctx.spec.stage2.total_timesteps;
-    match train_rounds(ctx, Training { phase: Phase::Stage2, total, start: Start::Home, init: Some(&init) }, &mut rewards)? {
+    match train_rounds(ctx, Training { phase: Phase::Stage2, total, start: Start::Home, init }, &mut rewards)? {
         Some((_, summary)) => Ok(PhaseEnd::Completed(summary)),
         None => Ok(PhaseEnd::Stopped),
     }
@@ -610,8 +687,13 @@ fn eval(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
     let cfg = ctx.env_config(Phase::Eval)?;
     let n = ctx.spec.eval.episodes as u64;
     let seed = ctx.spec.seeds.of(Phase::Eval);
-    // The newest learned policy: stage 2's, else stage 1's pick policy.
-    let (src_phase, name) = if ctx.source_of(Phase::Stage2).is_ok() { (Phase::Stage2, "stage2/policy.pt") } else { (Phase::AirlPick, "airl-pick/policy.pt") };
+    // The newest learned policy: stage 2's, else stage 1's (the place policy only when it
+    // continues a cloned one; on its own it cannot pick), else the clone.
+    let has_bc = ctx.source_of(Phase::Bc).is_ok();
+    let order: &[Phase] = if has_bc { &[Phase::Stage2, Phase::AirlPlace, Phase::AirlPick, Phase::Bc] } else { &[Phase::Stage2, Phase::AirlPick] };
+    let src_phase = order.iter().copied().find(|p| ctx.source_of(*p).is_ok()).context("no learned policy to evaluate in this run's lineage")?;
+    let name = format!("{}/policy.pt", src_phase.as_str());
+    let name = name.as_str();
     let nets = ctx.load(src_phase, name).with_context(|| format!("the policy to evaluate ({name})"))?;
     ctx.policy_version += 1;
     let blob = pnp_proto::weights::encode(NetKind::Policy, ctx.hash, ctx.policy_version, &nets)?;

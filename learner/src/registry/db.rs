@@ -222,7 +222,7 @@ impl Registry {
         spec.validate().map_err(|e| RegistryError::InvalidSpec { name: spec.name.clone(), message: e.message })?;
         if let (Some(from), Some(&first)) = (&spec.from_run, spec.phases.first()) {
             // The phase before the first must be done where `from_run` points.
-            let before = Phase::ALL[first.index() - 1];
+            let before = first.feeds_from().expect("validated: a from_run spec starts after demos");
             let source = self.phase_source(from, before).map_err(|e| RegistryError::InvalidSpec {
                 name: spec.name.clone(),
                 message: format!("`from_run` = `{from}` cannot feed `{first}`: {e}"),
