@@ -77,6 +77,14 @@ enum Command {
         demos: Vec<PathBuf>,
         #[arg(long, default_value_t = 20_000)]
         steps: usize,
+        /// DAgger rounds after the first fit (the clone drives, the expert labels), in the
+        /// scenario the demonstrations were recorded in.
+        #[arg(long, default_value_t = 0)]
+        dagger_rounds: usize,
+        #[arg(long, default_value_t = 20)]
+        dagger_episodes: u64,
+        #[arg(long, default_value_t = 10_000)]
+        dagger_steps: usize,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         #[arg(long)]
@@ -90,8 +98,9 @@ enum Command {
     /// Pictures of one episode: the cell from above and from the side with the flange's path, and
     /// the stage flag and errors over time.
     Render {
-        #[arg(long, value_enum, default_value = "expert")]
-        policy: Policy,
+        /// `expert`, or a saved policy file (its mean action).
+        #[arg(long, default_value = "expert")]
+        policy: String,
         #[arg(long, default_value = "smooth")]
         scenario: String,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
@@ -144,11 +153,6 @@ enum BenchWhat {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
-enum Policy {
-    Expert,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
 enum Phase {
     Pick,
     Place,
@@ -174,22 +178,30 @@ fn scenario(name: &str) -> Result<WorkcellConfig> {
 
 /// `pnp eval --policy FILE`: the saved actor-critic's mean action, on one libtorch thread.
 fn evaluate_policy_file(path: &std::path::Path, layout: Option<&str>, mut cfg: WorkcellConfig, episodes: u64, seed: u64, bar: &ProgressBar) -> Result<EvalReport> {
+    let (net, obs_layout) = load_policy_file(path, layout)?;
+    cfg.task.obs_layout = obs_layout.name.clone();
+    cfg.validate().context("the evaluation's workcell config")?;
+    let d = obs_layout.dim() as i64;
+    Ok(pnp_actor::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, |obs| policy_mean(&net, obs, d), |done, _| bar.set_position(done))?)
+}
+
+/// A saved actor-critic and the layout it is fed: `layout`, or the one it was trained on.
+/// Inference runs on one libtorch thread (one observation at a time).
+fn load_policy_file(path: &std::path::Path, layout: Option<&str>) -> Result<(pnp_common::nets::LoadedActorCritic, pnp_common::ObsLayout)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading the policy {}", path.display()))?;
     let (header, _) = pnp_common::nets::checkpoint::decode_net(path, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
     let name = layout.unwrap_or(&header.layout_name).to_string();
     let obs_layout = pnp_actor::task::obs::layout(&name).with_context(|| format!("--layout: unknown observation layout `{name}` (known: {:?}, each optionally with `:scaled`)", pnp_actor::task::obs::LAYOUT_NAMES))?;
     let net = pnp_common::nets::load_actor_critic_bytes(path, &bytes, &obs_layout, tch::Device::Cpu)?;
-    cfg.task.obs_layout = name;
-    cfg.validate().context("the evaluation's workcell config")?;
     tch::set_num_threads(1);
-    let d = obs_layout.dim() as i64;
-    let act = |obs: &[f32]| -> Vec<f32> {
-        tch::no_grad(|| {
-            let o = tch::Tensor::from_slice(obs).view([1, d]);
-            Vec::<f32>::try_from(net.policy.mean(&o).flatten(0, -1)).expect("f32 action")
-        })
-    };
-    Ok(pnp_actor::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, act, |done, _| bar.set_position(done))?)
+    Ok((net, obs_layout))
+}
+
+fn policy_mean(net: &pnp_common::nets::LoadedActorCritic, obs: &[f32], d: i64) -> Vec<f32> {
+    tch::no_grad(|| {
+        let o = tch::Tensor::from_slice(obs).view([1, d]);
+        Vec::<f32>::try_from(net.policy.mean(&o).flatten(0, -1)).expect("f32 action")
+    })
 }
 
 fn progress_bar(len: u64, what: &str) -> ProgressBar {
@@ -281,22 +293,24 @@ fn run(cli: Cli) -> Result<()> {
                 data.meta().layout.hash()
             );
         }
-        Command::Bc { demos, steps, seed, out } => {
+        Command::Bc { demos, steps, dagger_rounds, dagger_episodes, dagger_steps, seed, out } => {
             let mut data = pnp_learner::bc::BcData::default();
-            let mut layout: Option<pnp_common::ObsLayout> = None;
+            let mut first: Option<pnp_common::dataset::DemoMeta> = None;
             for f in &demos {
-                let ds = pnp_common::dataset::DemoDataset::read(f, layout.as_ref())?;
-                layout.get_or_insert_with(|| ds.meta().layout.clone());
+                let ds = pnp_common::dataset::DemoDataset::read(f, first.as_ref().map(|m| &m.layout))?;
+                first.get_or_insert_with(|| ds.meta().clone());
                 data.add(&ds);
             }
-            let layout = layout.expect("at least one dataset");
+            let meta = first.expect("at least one dataset");
+            let layout = meta.layout.clone();
+            let env: WorkcellConfig = serde_json::from_value(meta.scenario_config.clone()).context("the demonstrations' workcell config")?;
             let spec = pnp_common::runspec::default_run_spec();
             let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), layout.dim(), pnp_actor::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
-            let cfg = pnp_learner::bc::BcConfig { gradient_steps: steps, ..Default::default() };
+            let bc = pnp_common::runspec::Bc { gradient_steps: steps, dagger_rounds, dagger_episodes, dagger_gradient_steps: dagger_steps, ..Default::default() };
             let t0 = std::time::Instant::now();
-            let stats = pnp_learner::bc::clone_policy(&mut ppo, &data, &cfg, seed)?;
+            let report = pnp_cluster::bc::clone_with_dagger(&mut ppo, data, &bc, &env, seed, |r| eprintln!("bc: fit {r} done after {:.0} s", t0.elapsed().as_secs_f64()))?;
             ppo.save_nets(&out, &layout)?;
-            println!("{}", serde_json::to_string(&serde_json::json!({ "out": out, "layout": layout.name, "wall_s": t0.elapsed().as_secs_f64(), "stats": stats }))?);
+            println!("{}", serde_json::to_string(&serde_json::json!({ "out": out, "layout": layout.name, "wall_s": t0.elapsed().as_secs_f64(), "report": report }))?);
         }
         Command::Bench { what: BenchWhat::Env { scenario: s, steps, k, json } } => {
             let steps = positive("steps", steps)?;
@@ -333,10 +347,18 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&v)?);
             }
         }
-        Command::Render { policy: Policy::Expert, scenario: s, seed, out } => {
+        Command::Render { policy, scenario: s, seed, out } => {
             let seed = non_negative("seed", seed)?;
-            let cfg = scenario(&s)?;
-            let (trace, info) = pnp_actor::trace::trace_expert_episode(cfg, seed)?;
+            let mut cfg = scenario(&s)?;
+            let (trace, info) = if policy == "expert" {
+                pnp_actor::trace::trace_expert_episode(cfg, seed)?
+            } else {
+                let path = std::path::Path::new(&policy);
+                let (net, layout) = load_policy_file(path, None)?;
+                cfg.task.obs_layout = layout.name.clone();
+                let d = layout.dim() as i64;
+                pnp_actor::trace::trace_episode(cfg, seed, |_, obs, _| policy_mean(&net, obs, d))?
+            };
             let files = pnp_actor::render::render_episode(&trace, &out)?;
             for f in &files {
                 println!("{}", f.display());

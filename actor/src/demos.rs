@@ -28,11 +28,11 @@ pub struct DemoNoise {
     /// Gaussian noise on the recorded observation's positions and errors.
     pub obs_sigma_m: f64,
     /// Standard deviation (normalised units) of the action noise on x, y, z and phi far from the
-    /// grip and place points. The noise is a first-order autoregressive process per dimension
-    /// (correlation `action_correlation` from step to step), so it moves the arm off the
-    /// expert's path instead of averaging out in the servo.
+    /// grip and place points.
     pub action_sigma: [f64; 4],
-    /// Step-to-step correlation of the action noise, in [0, 1).
+    /// Step-to-step correlation of the action noise, in [0, 1). Default 0: with correlated noise
+    /// the state (moved by past noise) predicts the next noise, and a clone of the actions would
+    /// learn to keep drifting.
     pub action_correlation: f64,
     /// The noise ramps from `near_fraction` of its size at the grip/place point to full at this
     /// distance (less noise where precision matters, which also tells the discriminator which
@@ -42,6 +42,12 @@ pub struct DemoNoise {
     /// Each change of the grip command takes effect up to this many steps late (uniform): noise
     /// on the grip's timing.
     pub grip_delay_steps: u32,
+    /// The expert's intermediate waypoints (above and approaching the pick, approaching and
+    /// above the place) moved per episode, uniform in +-this per axis (m): paths that arrive off
+    /// the exact line and are corrected on the way to the grip and place points, which the
+    /// expert never moves. Unlike correlated action noise this adds no bias to what the actions
+    /// say: each recorded action is what this (stochastic) demonstrator does in that state.
+    pub via_offset_m: [f64; 3],
     /// Extra dwell after closing, uniform in [0, this] (the pick-to-place transition).
     pub transition_dwell_s: f64,
 }
@@ -52,10 +58,11 @@ impl Default for DemoNoise {
             start_offset_m: 0.05,
             obs_sigma_m: 0.001,
             action_sigma: [0.02, 0.01, 0.02, 0.02],
-            action_correlation: 0.8,
+            action_correlation: 0.0,
             jitter_ramp_m: 0.3,
             near_fraction: 0.1,
             grip_delay_steps: 3,
+            via_offset_m: [0.015, 0.015, 0.01],
             transition_dwell_s: 0.8,
         }
     }
@@ -182,6 +189,13 @@ impl DemoRecorder {
         };
         env.reset(ep_seed, ResetOptions { start, active: None, start_offset_m: start_offset })?;
         expert.extra_close_dwell_s = if noise.transition_dwell_s > 0.0 { rng.random_range(0.0..noise.transition_dwell_s) } else { 0.0 };
+        let v = noise.via_offset_m;
+        let mut via = || [sym(&mut rng, v[0]), sym(&mut rng, v[1]), sym(&mut rng, v[2])];
+        // High above the pick the path may wander more: three times the offset in xy.
+        let mut above_pick = via();
+        above_pick[0] *= 3.0;
+        above_pick[1] *= 3.0;
+        expert.via_offsets = crate::expert::ViaOffsets { above_pick, approach_pick: via(), approach_place: via(), above_place: via() };
         expert.reset(env);
         env.observe(&mut obs[..d]);
         stage[0] = env.info().stage;

@@ -91,11 +91,25 @@ pub struct Expert {
     pub extra_close_dwell_s: f64,
     /// The sensing expert's running estimate of the held pallet's offset (xy).
     held_offset: [f64; 2],
+    /// Offsets of the pass-through waypoints (demonstration noise, set per episode): the expert
+    /// then corrects from there to the exact grip and place points, which shows a cloned policy
+    /// how to recover from its own errors on the way in (thesis 4.1.1, "perturbed" paths).
+    pub via_offsets: ViaOffsets,
+}
+
+/// Offsets (m) added to the expert's intermediate waypoints; the grip and place points
+/// themselves are never moved.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ViaOffsets {
+    pub above_pick: [f64; 3],
+    pub approach_pick: [f64; 3],
+    pub approach_place: [f64; 3],
+    pub above_place: [f64; 3],
 }
 
 impl Expert {
     pub fn new(cfg: ExpertConfig) -> Self {
-        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2] }
+        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2], via_offsets: ViaOffsets::default() }
     }
 
     /// Starts an episode: from home, or (holding) from above the pick.
@@ -133,16 +147,18 @@ impl Expert {
         let c = &self.cfg;
         let up = |p: Vector3<f64>, dz: f64| Vector3::new(p.x, p.y, p.z + dz);
         let at_z = |p: Vector3<f64>, z: f64| Vector3::new(p.x, p.y, z);
+        let o = &self.via_offsets;
+        let off = |p: Vector3<f64>, d: [f64; 3]| p + Vector3::from(d);
         match w {
-            Waypoint::AbovePick => (at_z(pick, self.above_pick_z_m), false),
-            Waypoint::ApproachPick => (up(pick, c.pick_approach_m), false),
+            Waypoint::AbovePick => (off(at_z(pick, self.above_pick_z_m), o.above_pick), false),
+            Waypoint::ApproachPick => (off(up(pick, c.pick_approach_m), o.approach_pick), false),
             Waypoint::GripHeight => (pick, false),
             Waypoint::Close => (pick, true),
             Waypoint::LiftToApproach => (up(pick, c.pick_approach_m), true),
             Waypoint::LiftAbovePick => (at_z(pick, self.above_pick_z_m), true),
             Waypoint::PassThrough => (Vector3::from(env.config().layout.pass_through_m), true),
-            Waypoint::ApproachPlace => (at_z(place, self.approach_place_z_m), true),
-            Waypoint::AbovePlace => (up(place, c.place_approach_m), true),
+            Waypoint::ApproachPlace => (off(at_z(place, self.approach_place_z_m), o.approach_place), true),
+            Waypoint::AbovePlace => (off(up(place, c.place_approach_m), o.above_place), true),
             Waypoint::Place => (place, true),
             Waypoint::Release => (place, false),
             Waypoint::Retreat | Waypoint::Done => (up(place, c.place_approach_m), false),

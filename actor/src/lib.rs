@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod cell;
 pub mod config;
+pub mod dagger;
 pub mod demos;
 pub mod eval;
 pub mod expert;

@@ -8,20 +8,33 @@ use crate::render::{RenderTrace, RobotBase, Slot, TraceStep};
 use crate::task::{PnpEnv, ResetOptions, StepInfo};
 
 /// Runs one expert episode with `seed` and records what the pictures need.
-pub fn trace_expert_episode(mut cfg: WorkcellConfig, seed: u64) -> Result<(RenderTrace, StepInfo), CellError> {
+pub fn trace_expert_episode(cfg: WorkcellConfig, seed: u64) -> Result<(RenderTrace, StepInfo), CellError> {
+    let mut expert = Expert::new(ExpertConfig::default());
+    trace_episode(cfg, seed, |env, _, first| {
+        if first {
+            expert.reset(env);
+        }
+        expert.act(env).to_vec()
+    })
+}
+
+/// One whole-task episode of any policy: `act(env, obs, first_step)` gives the normalised
+/// action (a learned policy's mean, for one); the same reset as evaluation's episode `seed`.
+pub fn trace_episode(mut cfg: WorkcellConfig, seed: u64, mut act: impl FnMut(&PnpEnv, &[f32], bool) -> Vec<f32>) -> Result<(RenderTrace, StepInfo), CellError> {
     cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
     let mut env = PnpEnv::new(cfg.clone())?;
     env.reset(seed, ResetOptions::default())?;
-    let mut expert = Expert::new(ExpertConfig::default());
-    expert.reset(&env);
     let mut obs = vec![0f32; env.obs_dim()];
+    env.observe(&mut obs);
+    let mut first = true;
     let (pick, place) = env.targets();
     let active = env.info().active;
     let mut steps = Vec::new();
     let mut events = Vec::new();
     let mut last = *env.info();
     loop {
-        let a = expert.act(&env);
+        let a: Vec<f32> = act(&env, &obs, first).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+        first = false;
         let out = env.step(&a, &mut obs)?;
         let i = out.info;
         let f = env.cell().flange_pose().translation.vector;

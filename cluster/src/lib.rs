@@ -12,6 +12,7 @@
 //! and the discriminator crate already depends on the learner's PPO.
 
 pub mod actor;
+pub mod bc;
 pub mod bench;
 pub mod ctl;
 pub mod embedded;

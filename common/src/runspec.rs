@@ -126,12 +126,9 @@ impl FromStr for Phase {
     }
 }
 
+/// The default pipeline is the thesis's: every phase but the optional `bc`.
 fn all_phases() -> Vec<Phase> {
-    Phase::ALL.to_vec()
-}
-
-fn yes() -> bool {
-    true
+    Phase::ALL.into_iter().filter(|p| *p != Phase::Bc).collect()
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -165,6 +162,15 @@ impl ObsLayoutName {
             ObsLayoutName::Sensing => "sensing",
         }
     }
+}
+
+/// What the policy's x, y, z, phi mean (the workcell's `motion.action_mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionModeName {
+    #[default]
+    Absolute,
+    Delta,
 }
 
 /// The scenario of each phase: a preset name (`smooth`, `worn`, `harsh`) or a path to a
@@ -356,11 +362,27 @@ pub struct Bc {
     /// PPO updates at the start of each later phase that fit only the value net, so that the
     /// first policy-gradient steps use a value baseline of the cloned policy, not a random one.
     pub value_warmup_updates: u64,
+    /// DAgger rounds after the first fit: the clone drives `dagger_episodes` whole-task
+    /// episodes in the bc scenario, the expert labels every state it visits, the labels join
+    /// the data and the clone trains `dagger_gradient_steps` more steps. 0: plain cloning.
+    pub dagger_rounds: usize,
+    pub dagger_episodes: u64,
+    pub dagger_gradient_steps: usize,
 }
 
 impl Default for Bc {
     fn default() -> Self {
-        Self { gradient_steps: 20_000, batch_size: 256, learning_rate: 1e-3, log_std_init: Vec::new(), validation_fraction: 0.05, value_warmup_updates: 3 }
+        Self {
+            gradient_steps: 20_000,
+            batch_size: 256,
+            learning_rate: 1e-3,
+            log_std_init: Vec::new(),
+            validation_fraction: 0.05,
+            value_warmup_updates: 3,
+            dagger_rounds: 0,
+            dagger_episodes: 20,
+            dagger_gradient_steps: 10_000,
+        }
     }
 }
 
@@ -564,9 +586,13 @@ pub struct RunSpec {
     #[serde(default)]
     pub observation_layout: ObsLayoutName,
     /// The fixed affine input map of the layout's `:scaled` form (every feature to about
-    /// [-1, 1]); off reproduces the thesis's raw inputs.
-    #[serde(default = "yes")]
+    /// [-1, 1]); off (the default) reproduces the thesis's raw inputs.
+    #[serde(default)]
     pub observation_scaling: bool,
+    /// The action's meaning (eq. 3.4): `absolute` flange targets over the workspace (the
+    /// thesis's), or `delta`, bounded increments of the current target.
+    #[serde(default)]
+    pub action_mode: ActionModeName,
     #[serde(default)]
     pub seeds: Seeds,
     #[serde(default)]
@@ -1146,8 +1172,10 @@ mod tests {
     fn phase_seeds_are_distinct_stable_and_overridable() {
         let s = Seeds::default();
         let seeds: std::collections::BTreeSet<u64> = Phase::ALL.iter().map(|&p| s.of(p)).collect();
-        assert_eq!(seeds.len(), 5);
+        assert_eq!(seeds.len(), 6);
         assert_eq!(s.of(Phase::Demos), Seeds::default().of(Phase::Demos));
+        // Adding `bc` moved no other phase's seed (they are recorded in artifacts).
+        assert_eq!(s.of(Phase::Eval), splitmix64(1 ^ 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(5)));
         let s = Seeds { eval: Some(5), ..Seeds::default() };
         assert_eq!(s.of(Phase::Eval), 5);
     }
@@ -1166,5 +1194,20 @@ mod tests {
         assert!(matches!(RunSpec::from_path(&y), Err(SpecError::Format { .. })));
         let err = RunSpec::from_path(&dir.path().join("missing.toml")).unwrap_err();
         assert!(err.to_string().contains("missing.toml"), "{err}");
+    }
+
+    #[test]
+    fn bc_is_the_one_phase_a_pipeline_may_leave_out() {
+        let with = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\", \"bc\", \"airl-pick\"]", "<test>").unwrap();
+        assert!(with.runs(Phase::Bc));
+        let without = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\", \"airl-pick\"]", "<test>").unwrap();
+        assert!(!without.runs(Phase::Bc));
+        let err = spec_err("name = \"x\"\nphases = [\"demos\", \"airl-place\"]");
+        assert_names(&err, &["phases"]);
+        assert!(err.to_string().contains("only `bc` may be left out"), "{err}");
+        let err = spec_err("name = \"x\"\nphases = [\"demos\", \"bc\"]\n[bc]\nlog_std_init = [0.0]");
+        assert_names(&err, &["bc.log_std_init"]);
+        assert_eq!(default_run_spec().layout_name(), "sensing:scaled");
+        assert_eq!(thesis_run_spec().layout_name(), "thesis+target");
     }
 }

@@ -71,6 +71,15 @@ impl BcData {
     }
 }
 
+impl BcData {
+    /// Adds labelled states (DAgger's: states the learner visited, the expert's actions there).
+    pub fn add_rows(&mut self, obs: &[f32], acts: &[f32]) {
+        assert_eq!(obs.len() / self.obs_dim.max(1), acts.len() / self.act_dim.max(1), "one action per observation");
+        self.obs.extend_from_slice(obs);
+        self.acts.extend_from_slice(acts);
+    }
+}
+
 /// The number of steps before the trailing run of identical actions (the hold), keeping the
 /// run's first step (the last real action).
 pub fn active_steps(acts: &[f32], ad: usize) -> usize {

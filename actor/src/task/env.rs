@@ -278,6 +278,7 @@ impl PnpEnv {
             gripper_force_n: self.ep.sensed.gripper_force_n,
             held_offset: self.ep.sensed.held_offset,
             contact_force_n: self.ep.sensed.contact_force_n,
+            command: self.ep.target.into(),
         }
     }
 

@@ -9,7 +9,9 @@
 //! - `sensing`: `thesis+target` plus what a real cell senses: the held pallet's offset from a
 //!   centred grip (the centric fingers' positions give it; a wrist camera would too), the
 //!   gripper's normal force and the forbidden-contact force N_t (eq. 3.9), each with a sensor's
-//!   noise (`task.sensor_noise`).
+//!   noise (`task.sensor_noise`); and, for precision where it matters, the error to the setpoint
+//!   per axis (clipped to 25 cm) and the commanded target's offset from the flange (the servo's
+//!   lag, clipped to 10 cm), both from the robot's own state.
 //!
 //! A layout name may end in `:scaled`: each feature is then mapped by a fixed affine map,
 //! (raw - offset) / scale, to about [-1, 1] (positions by the workspace, errors by 2 m, the
@@ -47,6 +49,12 @@ pub enum Feature {
     HeldDy,
     HeldDz,
     ContactForce,
+    ToSetpointX,
+    ToSetpointY,
+    ToSetpointZ,
+    CommandX,
+    CommandY,
+    CommandZ,
 }
 
 impl Feature {
@@ -72,6 +80,12 @@ impl Feature {
             Feature::HeldDy => "held_dy",
             Feature::HeldDz => "held_dz",
             Feature::ContactForce => "contact_force_kn",
+            Feature::ToSetpointX => "to_setpoint_x",
+            Feature::ToSetpointY => "to_setpoint_y",
+            Feature::ToSetpointZ => "to_setpoint_z",
+            Feature::CommandX => "command_dx",
+            Feature::CommandY => "command_dy",
+            Feature::CommandZ => "command_dz",
         }
     }
 
@@ -92,9 +106,17 @@ impl Feature {
             Feature::HeldDx | Feature::HeldDy | Feature::HeldDz => (0.0, 0.02),
             // Already in kN in the raw layouts.
             Feature::GripperForce | Feature::ContactForce => (0.0, 1.0),
+            Feature::ToSetpointX | Feature::ToSetpointY | Feature::ToSetpointZ => (0.0, TO_SETPOINT_CLIP_M),
+            Feature::CommandX | Feature::CommandY | Feature::CommandZ => (0.0, COMMAND_CLIP_M),
         }
     }
 }
+
+/// The error to the setpoint is clipped to this (m) per axis: within it, where precision
+/// matters, a millimetre is a visible step of the input; beyond it only the direction counts.
+pub const TO_SETPOINT_CLIP_M: f64 = 0.25;
+/// The commanded flange target's offset from the flange (the servo's lag), clipped to this (m).
+pub const COMMAND_CLIP_M: f64 = 0.1;
 
 const THESIS: [Feature; 8] = [
     Feature::EeX,
@@ -151,6 +173,7 @@ pub fn features(name: &str) -> Option<Features> {
         "sensing" => {
             f.extend(target);
             f.extend([Feature::HeldDx, Feature::HeldDy, Feature::HeldDz, Feature::GripperForce, Feature::ContactForce]);
+            f.extend([Feature::ToSetpointX, Feature::ToSetpointY, Feature::ToSetpointZ, Feature::CommandX, Feature::CommandY, Feature::CommandZ]);
         }
         _ => return None,
     }
@@ -192,6 +215,8 @@ pub struct Signals {
     /// The held pallet's offset from a centred grip (zero when nothing is held).
     pub held_offset: [f64; 3],
     pub contact_force_n: f64,
+    /// The flange target the controller was last commanded (a robot controller knows it).
+    pub command: [f64; 3],
 }
 
 /// The raw value of one feature.
@@ -217,6 +242,12 @@ pub fn raw(f: Feature, s: &Signals) -> f64 {
         Feature::HeldDy => s.held_offset[1],
         Feature::HeldDz => s.held_offset[2],
         Feature::ContactForce => s.contact_force_n / 1000.0,
+        Feature::ToSetpointX => (s.setpoint[0] - s.ee[0]).clamp(-TO_SETPOINT_CLIP_M, TO_SETPOINT_CLIP_M),
+        Feature::ToSetpointY => (s.setpoint[1] - s.ee[1]).clamp(-TO_SETPOINT_CLIP_M, TO_SETPOINT_CLIP_M),
+        Feature::ToSetpointZ => (s.setpoint[2] - s.ee[2]).clamp(-TO_SETPOINT_CLIP_M, TO_SETPOINT_CLIP_M),
+        Feature::CommandX => (s.command[0] - s.ee[0]).clamp(-COMMAND_CLIP_M, COMMAND_CLIP_M),
+        Feature::CommandY => (s.command[1] - s.ee[1]).clamp(-COMMAND_CLIP_M, COMMAND_CLIP_M),
+        Feature::CommandZ => (s.command[2] - s.ee[2]).clamp(-COMMAND_CLIP_M, COMMAND_CLIP_M),
     }
 }
 
@@ -244,7 +275,7 @@ mod tests {
         let tt = layout("thesis+target").unwrap();
         let c = layout("contact").unwrap();
         let s = layout("sensing").unwrap();
-        assert_eq!((t.dim(), tt.dim(), c.dim(), s.dim()), (8, 12, 16, 17));
+        assert_eq!((t.dim(), tt.dim(), c.dim(), s.dim()), (8, 12, 16, 23));
         assert_ne!(t.hash(), tt.hash());
         assert_ne!(tt.hash(), c.hash());
         assert_ne!(c.hash(), s.hash());

@@ -68,6 +68,10 @@ impl RunCtx<'_> {
     fn env_config(&self, phase: Phase) -> anyhow::Result<WorkcellConfig> {
         let mut cfg = WorkcellConfig::scenario(self.spec.scenario.of(phase)).with_context(|| format!("scenario of phase {}", phase.as_str()))?;
         cfg.task.obs_layout = self.layout.name.clone();
+        cfg.motion.action_mode = match self.spec.action_mode {
+            pnp_common::runspec::ActionModeName::Absolute => pnp_actor::config::ActionMode::Absolute,
+            pnp_common::runspec::ActionModeName::Delta => pnp_actor::config::ActionMode::Delta,
+        };
         cfg.task.episode_mode = match phase {
             Phase::Demos | Phase::Bc | Phase::AirlPick | Phase::AirlPlace => EpisodeMode::FixedHorizon,
             Phase::Stage2 | Phase::Eval => EpisodeMode::TerminateOnSuccess,
@@ -217,28 +221,27 @@ fn bc(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
     }
     let seed = ctx.spec.seeds.of(Phase::Bc);
     let mut ppo = Ppo::new(ppo_config(ctx.spec), ctx.layout.dim(), ACT_DIM, seed, 0, Device::Cpu)?;
-    let b = &ctx.spec.bc;
-    let cfg = pnp_learner::bc::BcConfig {
-        gradient_steps: b.gradient_steps,
-        batch_size: b.batch_size,
-        learning_rate: b.learning_rate,
-        log_std_init: b.log_std_init.clone(),
-        validation_fraction: b.validation_fraction,
-    };
-    ctx.progress.episodes("bc", 0, 1);
+    let b = ctx.spec.bc.clone();
+    let env = ctx.env_config(Phase::Bc)?;
+    let fits = b.dagger_rounds as u64 + 1;
+    ctx.progress.episodes("bc", 0, fits);
     let t0 = Instant::now();
-    let stats = pnp_learner::bc::clone_policy(&mut ppo, &data, &cfg, seed)?;
-    ctx.progress.episodes("bc", 1, 1);
+    let report = crate::bc::clone_with_dagger(&mut ppo, data, &b, &env, seed, |r| ctx.progress.episodes("bc", r as u64 + 1, fits))?;
     ctx.store.save(ctx.run_id, Some(Phase::Bc), "bc/policy.pt", &ppo.encode_nets(&ctx.layout)?)?;
+    let stats = &report.last_fit;
     let mut scalars: Vec<(String, f64)> = vec![("train_mse".into(), stats.train_mse)];
     for (i, (m, l)) in stats.validation_mse.iter().zip(&stats.log_std).enumerate() {
         scalars.push((format!("validation_mse_{i}"), *m));
         scalars.push((format!("log_std_{i}"), *l));
     }
+    for (i, r) in report.dagger.iter().enumerate() {
+        scalars.push((format!("dagger_{i}_picked"), r.picked as f64 / r.episodes.max(1) as f64));
+        scalars.push((format!("dagger_{i}_seated"), r.seated as f64 / r.episodes.max(1) as f64));
+    }
     let refs: Vec<(&str, f64)> = scalars.iter().map(|(k, v)| (k.as_str(), *v)).collect();
     ctx.scalars(Phase::Bc, b.gradient_steps as i64, &refs);
     tracing::info!(run = ctx.run_id, transitions = stats.transitions, train_mse = stats.train_mse, secs = t0.elapsed().as_secs_f64(), "behaviour cloning done");
-    let mut summary = serde_json::to_value(&stats)?;
+    let mut summary = serde_json::to_value(&report)?;
     summary["wall_s"] = t0.elapsed().as_secs_f64().into();
     Ok(PhaseEnd::Completed(summary))
 }

@@ -1,0 +1,63 @@
+//! DAgger (Ross, Gordon and Bagnell 2011) for the cloned policy: the learner drives the cell,
+//! the expert labels every state the learner visits with the action it would take there, and
+//! the labelled states join the training data. A clone trained only on the expert's own path
+//! drifts off it and meets states it has never seen (compounding errors); these rounds show it
+//! exactly those states, with the expert's correction.
+//!
+//! The expert is a feedback rule over waypoints: run alongside the learner, its state machine
+//! advances when the learner's flange reaches its waypoints and its grip checks read the cell,
+//! so its label in a state the learner chose is its correction from there. Labels are the
+//! expert's clean actions (no demonstration noise).
+
+use crate::CellError;
+use crate::config::{EpisodeMode, WorkcellConfig};
+use crate::expert::{Expert, ExpertConfig};
+use crate::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
+
+/// States the learner visited and the expert's actions there, row-major.
+#[derive(Debug, Clone, Default)]
+pub struct Labelled {
+    pub obs: Vec<f32>,
+    pub expert_acts: Vec<f32>,
+    /// Whole-task episodes and how many the learner seated.
+    pub episodes: u64,
+    pub seated: u64,
+    pub picked: u64,
+}
+
+/// Runs `episodes` whole-task episodes (seeds `seed, seed + 1, ...`, from home) driven by
+/// `policy` (observation -> normalised action), labelling each state with the expert's action.
+pub fn collect(
+    mut cfg: WorkcellConfig,
+    episodes: u64,
+    seed: u64,
+    mut policy: impl FnMut(&[f32]) -> Vec<f32>,
+) -> Result<Labelled, CellError> {
+    cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
+    let mut env = PnpEnv::new(cfg)?;
+    // The labeller never gives up on a grip: a learner that missed may try again.
+    let mut expert = Expert::new(ExpertConfig { grip_attempts: u32::MAX, ..Default::default() });
+    let d = env.obs_dim();
+    let (mut obs, mut next) = (vec![0f32; d], vec![0f32; d]);
+    let mut out = Labelled::default();
+    for e in 0..episodes {
+        env.reset(seed.wrapping_add(e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
+        expert.reset(&env);
+        env.observe(&mut obs);
+        loop {
+            let label = expert.act(&env);
+            let a: Vec<f32> = policy(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            out.obs.extend_from_slice(&obs);
+            out.expert_acts.extend_from_slice(&label[..ACT_DIM]);
+            let step = env.step(&a, &mut next)?;
+            if step.terminated || step.truncated {
+                out.episodes += 1;
+                out.picked += step.info.picked as u64;
+                out.seated += (step.info.seated == Some(true)) as u64;
+                break;
+            }
+            obs.copy_from_slice(&next);
+        }
+    }
+    Ok(out)
+}
