@@ -11,6 +11,7 @@ fn cloned_policy(layout: &str, episodes: u64, steps: usize) -> (pnp_learner::Ppo
     tch::set_num_threads(1);
     let mut cfg = WorkcellConfig::scenario("smooth").unwrap();
     cfg.task.obs_layout = layout.into();
+    cfg.motion.action_mode = pnp_actor::config::ActionMode::Delta;
     let noise = DemoNoise::default();
     let mut data = BcData::default();
     // Demonstration seeds 1000.. (pick) and 2000.. (place); evaluation uses 1..
@@ -31,7 +32,8 @@ fn evaluate(ppo: &pnp_learner::Ppo, cfg: WorkcellConfig, episodes: u64) -> pnp_a
 
 #[test]
 fn bc_from_a_few_demonstrations_picks_most_smooth_episodes() {
-    let (ppo, cfg) = cloned_policy("sensing:scaled", 20, 6000);
+    // The main job's settings (assets/runs/small.toml): 150 + 150 demonstrations, 30,000 steps.
+    let (ppo, cfg) = cloned_policy("sensing:scaled", 150, 30_000);
     let r = evaluate(&ppo, cfg, 20);
     assert!(r.pick >= 0.8, "bc picked {:.0}% of 20 smooth episodes: {r:?}", 100.0 * r.pick);
 }

@@ -45,6 +45,7 @@ pub fn collect(
         expert.reset(&env);
         env.observe(&mut obs);
         loop {
+            expert.sync_to_state(&env);
             let label = expert.act(&env);
             let a: Vec<f32> = policy(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
             out.obs.extend_from_slice(&obs);
@@ -60,4 +61,35 @@ pub fn collect(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The labeller, re-deriving its waypoint from the cell's state at every step, still does
+    /// the whole task when it drives: its labels are a working policy, not a replay.
+    #[test]
+    fn the_state_synced_expert_alone_picks_and_places() {
+        let mut cfg = WorkcellConfig::scenario("smooth").unwrap();
+        cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
+        let mut env = PnpEnv::new(cfg).unwrap();
+        let mut expert = Expert::new(ExpertConfig::default());
+        let mut obs = vec![0f32; env.obs_dim()];
+        let mut placed = 0;
+        for seed in 0..6 {
+            env.reset(seed, ResetOptions::default()).unwrap();
+            expert.reset(&env);
+            loop {
+                expert.sync_to_state(&env);
+                let a = expert.act(&env);
+                let out = env.step(&a, &mut obs).unwrap();
+                if out.terminated || out.truncated {
+                    placed += out.info.placed as u32;
+                    break;
+                }
+            }
+        }
+        assert_eq!(placed, 6);
+    }
 }

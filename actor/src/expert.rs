@@ -54,7 +54,7 @@ impl Default for ExpertConfig {
 }
 
 /// The state machine's states, in order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Waypoint {
     AbovePick,
     ApproachPick,
@@ -172,6 +172,65 @@ impl Expert {
             Waypoint::ApproachPick | Waypoint::AbovePlace | Waypoint::LiftToApproach => c.approach_tolerance_m,
             Waypoint::PassThrough => c.pass_through_tolerance_m,
             _ => c.via_tolerance_m,
+        }
+    }
+
+    /// Sets the state machine to the waypoint the cell's state calls for, whatever path led
+    /// there (DAgger's labeller: a learner that skipped a waypoint, or came at a point from
+    /// another side, gets the expert's action from where it is, not a demand to go back to a
+    /// waypoint it never reached). A dwell in progress (closing, releasing) is kept.
+    pub fn sync_to_state(&mut self, env: &PnpEnv) {
+        let now = env.cell().time_s();
+        let ee = env.cell().flange_pose().translation.vector;
+        let info = env.info();
+        let holding = env.cell().grip_state() == crate::cell::GripState::Holding;
+        let (pick, place) = env.targets();
+        let c = &self.cfg;
+        let xy = |p: Vector3<f64>| (ee.xy() - p.xy()).norm();
+        let want = if info.stage >= 2 || (info.stage == 1 && !holding && self.state >= Waypoint::Release) {
+            if self.state == Waypoint::Release { Waypoint::Release } else { Waypoint::Retreat }
+        } else if !holding && info.stage == 0 {
+            let at_pick = (ee - pick).norm() <= c.grip_tolerance_m;
+            let over_pick = xy(pick) <= c.via_tolerance_m;
+            if env.cell().grip_state() == crate::cell::GripState::Failed {
+                Waypoint::ApproachPick
+            } else if self.state == Waypoint::Close || at_pick {
+                Waypoint::Close
+            } else if over_pick && xy(pick) <= 0.02 && ee.z <= pick.z + c.pick_approach_m + c.approach_tolerance_m {
+                Waypoint::GripHeight
+            } else if over_pick && ee.z <= self.above_pick_z_m + c.via_tolerance_m {
+                Waypoint::ApproachPick
+            } else {
+                Waypoint::AbovePick
+            }
+        } else if holding {
+            let (pass, _) = self.waypoint(env, Waypoint::PassThrough);
+            let near_pick = xy(pick) <= c.via_tolerance_m;
+            if self.state == Waypoint::Close && (ee - pick).norm() <= 0.01 {
+                Waypoint::Close
+            } else if near_pick && ee.z < self.above_pick_z_m - c.via_tolerance_m {
+                if ee.z < pick.z + c.pick_approach_m - c.approach_tolerance_m { Waypoint::LiftToApproach } else { Waypoint::LiftAbovePick }
+            } else if xy(place) > (pass.xy() - place.xy()).norm() + c.pass_through_tolerance_m {
+                Waypoint::PassThrough
+            } else if xy(place) > c.via_tolerance_m {
+                Waypoint::ApproachPlace
+            } else {
+                let (above, _) = self.waypoint(env, Waypoint::AbovePlace);
+                let (at, _) = self.waypoint(env, Waypoint::Place);
+                if self.state == Waypoint::Release || (ee - at).norm() <= c.grip_tolerance_m {
+                    Waypoint::Release
+                } else if ee.z <= above.z + c.approach_tolerance_m && (ee.xy() - at.xy()).norm() <= 0.01 {
+                    Waypoint::Place
+                } else {
+                    Waypoint::AbovePlace
+                }
+            }
+        } else {
+            // Stage 1 without a grip: the pallet was dropped; nothing left to do.
+            Waypoint::Done
+        };
+        if want != self.state {
+            self.enter(want, now);
         }
     }
 

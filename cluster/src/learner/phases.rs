@@ -1,4 +1,4 @@
-//! The five phases of a run (ARCHITECTURE.md), each driven through the actors:
+//! The phases of a run (ARCHITECTURE.md), each driven through the actors:
 //!
 //! - `demos`: actors run the expert with noise, one chunk per episode; the learner writes the
 //!   pick and place datasets (`demos/{pick,place}.safetensors`).
