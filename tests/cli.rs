@@ -87,3 +87,32 @@ fn bench_env_json_has_the_contract_fields_and_a_consistent_breakdown() {
     // (The states time env.step inside the loop the whole is timed over: a part, never more.)
     assert!(us > 0.0 && us <= whole * 1.0001, "the states' time {us} us against {whole} us per step");
 }
+
+/// A saved policy through the CLI as a user would: `pnp demos`, `pnp bc`, then `pnp eval
+/// --policy FILE` twice (the same numbers), and fed another layout (refused, naming both).
+#[test]
+fn a_saved_policy_evaluates_reproducibly_and_refuses_another_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    for (phase, seed) in [("pick", "1000"), ("place", "2000")] {
+        let out = pnp(&["demos", "--phase", phase, "--scenario", "smooth", "--episodes", "2", "--seed", seed, "--layout", "sensing:scaled", "--out", &path(&format!("{phase}.safetensors"))]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let out = pnp(&["bc", "--demos", &path("pick.safetensors"), &path("place.safetensors"), "--steps", "50", "--out", &path("bc.pt")]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let eval = || {
+        let out = pnp(&["eval", "--policy", &path("bc.pt"), "--scenario", "smooth", "--episodes", "2", "--seed", "1", "--json"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let mut v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v.as_object_mut().unwrap().remove("wall_s");
+        v
+    };
+    let first = eval();
+    assert_eq!(first["episodes"], 2);
+    assert!(first["env_steps"].as_u64().unwrap() > 0);
+    assert_eq!(first, eval(), "the same policy, seeds and scenario give the same report");
+    let out = pnp(&["eval", "--policy", &path("bc.pt"), "--layout", "thesis+target", "--scenario", "smooth", "--episodes", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("thesis+target") && err.contains("sensing:scaled"), "{err}");
+}

@@ -194,13 +194,20 @@ fn kill9(c: &mut Child) {
     let _ = c.wait();
 }
 
-/// The whole pipeline, tiny: 2+2 demonstrations, 2 AIRL rounds per phase, 2 stage 2 rounds,
-/// 3 evaluation episodes each for the policy and the expert.
+/// The whole pipeline, tiny: 2+2 demonstrations, a short behaviour cloning, 2 AIRL rounds per
+/// phase, 2 stage 2 rounds, 3 evaluation episodes each for the policy and the expert; the main
+/// job's layout, scaling and action mode.
 const TINY: &str = r#"
 name = "tiny"
+phases = ["demos", "bc", "airl-pick", "airl-place", "stage2", "eval"]
+observation_layout = "sensing"
+observation_scaling = true
+action_mode = "delta"
 [demos]
 pick_episodes = 2
 place_episodes = 2
+[bc]
+gradient_steps = 200
 [airl]
 demo_batch_size = 64
 total_timesteps_pick = 512
@@ -281,13 +288,13 @@ fn end_to_end(transport: &str) {
     assert_eq!(status_name(last.status), "completed", "{}\n{}", last.error, c.logs());
     assert!(events >= 5, "watch streamed {events} events");
     let r = c.ctl().status(&run_id).unwrap();
-    for p in ["demos", "airl-pick", "airl-place", "stage2", "eval"] {
+    for p in ["demos", "bc", "airl-pick", "airl-place", "stage2", "eval"] {
         assert_eq!(status_name(phase(&r, p).status), "completed", "{p}");
     }
     assert_eq!(phase(&r, "airl-pick").env_steps, 512);
     assert_eq!(phase(&r, "stage2").updates, 2);
     let names: Vec<String> = verify_artifacts(&c.runs(), &run_id).into_iter().map(|(n, _)| n).collect();
-    for want in ["demos/pick.safetensors", "demos/place.safetensors", "airl-pick/policy.pt", "airl-pick/reward-net.safetensors", "airl-place/reward-net.safetensors", "stage2/policy.pt", "eval/report.json"] {
+    for want in ["demos/pick.safetensors", "demos/place.safetensors", "bc/policy.pt", "airl-pick/policy.pt", "airl-pick/reward-net.safetensors", "airl-place/reward-net.safetensors", "stage2/policy.pt", "eval/report.json"] {
         assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
     }
     // The demonstrations are a valid dataset of the run's layout.

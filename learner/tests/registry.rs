@@ -5,18 +5,19 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pnp_common::runspec::{default_run_spec, Phase, RunSpec};
+use pnp_common::runspec::{thesis_run_spec, Phase, RunSpec};
 use pnp_learner::registry::{
     ArtifactError, PhaseStatus, Registry, RegistryError, RunStatus, RunStore, StoreError, SCHEMA_VERSION,
 };
 use serde_json::json;
 
+/// The thesis's five phases (no `bc`).
 fn spec(name: &str) -> RunSpec {
-    RunSpec { name: name.into(), ..default_run_spec() }
+    RunSpec { name: name.into(), ..thesis_run_spec() }
 }
 
 fn tail_spec(name: &str, phases: &[Phase], from_run: &str) -> RunSpec {
-    let s = RunSpec { name: name.into(), phases: phases.to_vec(), from_run: Some(from_run.into()), ..default_run_spec() };
+    let s = RunSpec { name: name.into(), phases: phases.to_vec(), from_run: Some(from_run.into()), ..thesis_run_spec() };
     s.validate().unwrap();
     s
 }
@@ -95,7 +96,7 @@ fn invalid_transitions_are_refused() {
     assert!(matches!(reg.start_phase(&id, Phase::AirlPick), Err(RegistryError::RunNotActive { .. })));
     reg.set_run_status(&id, RunStatus::Queued, None).unwrap();
     reg.claim_run(&id, "me").unwrap();
-    for phase in &Phase::ALL[1..] {
+    for phase in &spec("t").phases[1..] {
         reg.start_phase(&id, *phase).unwrap();
         reg.complete_phase(&id, *phase, &json!({})).unwrap();
     }
@@ -170,6 +171,43 @@ fn a_newer_schema_is_refused() {
     let err = Registry::open(&path).err().expect("refused");
     assert!(matches!(err, RegistryError::SchemaTooNew { .. }), "{err}");
     assert!(err.to_string().contains("registry.sqlite"), "{err}");
+}
+
+/// A registry written before the `bc` phase (schema 1, its phases table checked against the five
+/// old names) opens migrated: its runs and phases are all there, and a run with `bc` can be
+/// registered.
+#[test]
+fn a_schema_1_registry_is_migrated_and_takes_bc_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("registry.sqlite");
+    {
+        let reg = Registry::open(&path).unwrap();
+        reg.create_run(&spec("old")).unwrap();
+    }
+    // Turn the file back into schema 1: the old CHECK list, as release 1 wrote it.
+    let conn = rusqlite::Connection::open(&path).unwrap();
+    conn.execute_batch(
+        "CREATE TABLE phases_v1 (run_id TEXT NOT NULL REFERENCES runs (id) ON DELETE CASCADE,
+            phase TEXT NOT NULL CHECK (phase IN ('demos','airl-pick','airl-place','stage2','eval')),
+            position INTEGER NOT NULL,
+            status TEXT NOT NULL CHECK (status IN ('pending','running','completed','failed','stopped')),
+            started_unix_ms INTEGER, finished_unix_ms INTEGER, attempts INTEGER NOT NULL DEFAULT 0,
+            metrics_json TEXT, error TEXT, PRIMARY KEY (run_id, phase));
+         INSERT INTO phases_v1 SELECT * FROM phases; DROP TABLE phases; ALTER TABLE phases_v1 RENAME TO phases;
+         PRAGMA user_version = 1;",
+    )
+    .unwrap();
+    let err = conn.execute("INSERT INTO phases (run_id, phase, position, status) VALUES ('000001-old', 'bc', 9, 'pending')", []).unwrap_err();
+    assert!(err.to_string().contains("CHECK"), "{err}");
+    drop(conn);
+    let reg = Registry::open(&path).unwrap();
+    assert_eq!(reg.schema_version().unwrap(), SCHEMA_VERSION);
+    assert_eq!(reg.phases("000001-old").unwrap().len(), 5);
+    let mut with_bc = spec("new");
+    with_bc.phases = vec![Phase::Demos, Phase::Bc, Phase::AirlPick];
+    let run = reg.create_run(&with_bc).unwrap();
+    let names: Vec<Phase> = reg.phases(&run.id).unwrap().into_iter().map(|p| p.phase).collect();
+    assert_eq!(names, with_bc.phases);
 }
 
 fn flip_byte(path: &Path, at: usize) {

@@ -51,6 +51,25 @@ const MIGRATIONS: &[&str] = &[
         PRIMARY KEY (run_id, name)
     );
     "#,
+    // 2: the `bc` phase. SQLite cannot change a CHECK constraint in place, so the phases table
+    // is rebuilt with the new list and its rows copied (inside the migration's transaction).
+    r#"
+    CREATE TABLE phases_v2 (
+        run_id           TEXT    NOT NULL REFERENCES runs (id) ON DELETE CASCADE,
+        phase            TEXT    NOT NULL CHECK (phase IN ('demos','bc','airl-pick','airl-place','stage2','eval')),
+        position         INTEGER NOT NULL,
+        status           TEXT    NOT NULL CHECK (status IN ('pending','running','completed','failed','stopped')),
+        started_unix_ms  INTEGER,
+        finished_unix_ms INTEGER,
+        attempts         INTEGER NOT NULL DEFAULT 0,
+        metrics_json     TEXT,
+        error            TEXT,
+        PRIMARY KEY (run_id, phase)
+    );
+    INSERT INTO phases_v2 SELECT run_id, phase, position, status, started_unix_ms, finished_unix_ms, attempts, metrics_json, error FROM phases;
+    DROP TABLE phases;
+    ALTER TABLE phases_v2 RENAME TO phases;
+    "#,
 ];
 
 /// The schema version this build writes.
