@@ -230,6 +230,8 @@ pub struct MotionConfig {
     pub action_mode: ActionMode,
     /// Largest increment per step in delta mode, per axis (m, m, m, rad).
     pub delta_max: [f64; 4],
+    /// Smoothing of the policy's command before the controller (thesis ch. 3, action filter).
+    pub filter: crate::task::filter::ActionFilterConfig,
 }
 
 impl Default for MotionConfig {
@@ -242,6 +244,7 @@ impl Default for MotionConfig {
             workspace_max: [1.2, 1.7, 2.1, std::f64::consts::PI],
             action_mode: ActionMode::Absolute,
             delta_max: [0.05, 0.05, 0.05, 0.1],
+            filter: crate::task::filter::ActionFilterConfig::default(),
         }
     }
 }

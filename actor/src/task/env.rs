@@ -6,6 +6,7 @@
 //! command, g > 0 closes. The stage flag k is 0 while approaching the pick, 1 once the grip has
 //! engaged, 2 once the pallet is released within tolerance of its place target.
 
+use super::filter::ActionFilter;
 use super::obs::{self, Features, Signals};
 use super::reward::{self, RewardTerms};
 use crate::CellError;
@@ -107,6 +108,9 @@ pub struct PnpEnv {
     /// The sensors' noise, its own stream per episode (seeded from the episode's seed), so that
     /// the cell's randomisation does not depend on the layout.
     sensor_rng: ChaCha8Rng,
+    /// The action filter (thesis ch. 3), reset with the episode; a clipped pass-through when
+    /// disabled.
+    filter: ActionFilter,
 }
 
 impl PnpEnv {
@@ -114,7 +118,10 @@ impl PnpEnv {
         let features = obs::features(&cfg.task.obs_layout).expect("validated layout");
         let layout = obs::layout(&cfg.task.obs_layout).expect("validated layout");
         let cell = Workcell::new(cfg.clone())?;
-        let mut env = Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0, sensor_rng: ChaCha8Rng::seed_from_u64(0) };
+        let control_dt_s = cfg.timing.physics_steps_per_env_step as f64 * cfg.timing.physics_dt_s();
+        let filter = ActionFilter::new(cfg.motion.filter.clone(), control_dt_s);
+        let mut env =
+            Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0, sensor_rng: ChaCha8Rng::seed_from_u64(0), filter };
         env.reset(0, ResetOptions::default())?;
         Ok(env)
     }
@@ -136,6 +143,9 @@ impl PnpEnv {
     }
     pub fn seed(&self) -> u64 {
         self.seed
+    }
+    pub fn filter(&self) -> &ActionFilter {
+        &self.filter
     }
     pub fn info(&self) -> &StepInfo {
         &self.ep.info
@@ -209,6 +219,7 @@ impl PnpEnv {
         };
         self.seed = seed;
         self.sensor_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5E45_0A15);
+        self.filter.reset();
         self.sense(0.0, 0.0);
         Ok(())
     }
@@ -331,7 +342,14 @@ impl PnpEnv {
 
     /// Applies `action` for one control step and writes the next observation into `obs_out`.
     pub fn step(&mut self, action: &[f32], obs_out: &mut [f32]) -> Result<StepOutcome, CellError> {
-        let (target, phi, close) = self.denormalize(action)?;
+        // The action filter sees only well-formed actions; `denormalize` reports the others.
+        let (target, phi, close) = match <&[f32; ACT_DIM]>::try_from(action) {
+            Ok(a) if a.iter().all(|v| v.is_finite()) => {
+                let filtered = self.filter.apply(a, self.cell.grip_state() == GripState::Holding);
+                self.denormalize(&filtered)?
+            }
+            _ => self.denormalize(action)?,
+        };
         let cfg = &self.cfg;
         let (n_phys, horizon) = (cfg.timing.physics_steps_per_env_step, cfg.timing.horizon_steps);
         let (task, reward_cfg) = (&cfg.task, &cfg.reward);

@@ -2,6 +2,7 @@
 //! gymnasium-style environment with its vectorised form.
 
 pub mod env;
+pub mod filter;
 pub mod obs;
 pub mod reward;
 pub mod vec_env;
