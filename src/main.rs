@@ -42,6 +42,10 @@ enum Command {
         /// file of another layout is refused, naming both.
         #[arg(long)]
         layout: Option<String>,
+        /// `absolute` or `delta`: what the policy's actions mean (the run spec's `action_mode`;
+        /// default: the scenario's, which is absolute in the presets).
+        #[arg(long)]
+        action_mode: Option<String>,
         /// `smooth`, `worn`, `harsh`, or a path to a scenario .toml.
         #[arg(long, default_value = "smooth")]
         scenario: String,
@@ -105,6 +109,9 @@ enum Command {
         scenario: String,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
         seed: i64,
+        /// `absolute` or `delta` (as for `pnp eval`).
+        #[arg(long)]
+        action_mode: Option<String>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -204,6 +211,16 @@ fn policy_mean(net: &pnp_common::nets::LoadedActorCritic, obs: &[f32], d: i64) -
     })
 }
 
+fn set_action_mode(cfg: &mut WorkcellConfig, mode: Option<&str>) -> Result<()> {
+    cfg.motion.action_mode = match mode {
+        None => return Ok(()),
+        Some("absolute") => pnp_actor::config::ActionMode::Absolute,
+        Some("delta") => pnp_actor::config::ActionMode::Delta,
+        Some(other) => bail!("--action-mode must be `absolute` or `delta`, got `{other}`"),
+    };
+    Ok(())
+}
+
 fn progress_bar(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(
@@ -238,10 +255,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Discriminator(a) => roles::discriminator(a)?,
         Command::Actor(a) => roles::actor(a)?,
         Command::Ctl(a) => roles::ctl(a)?,
-        Command::Eval { policy, layout, scenario: s, episodes, seed, json } => {
+        Command::Eval { policy, layout, action_mode, scenario: s, episodes, seed, json } => {
             let episodes = positive("episodes", episodes)?;
             let seed = non_negative("seed", seed)?;
-            let cfg = scenario(&s)?;
+            let mut cfg = scenario(&s)?;
+            set_action_mode(&mut cfg, action_mode.as_deref())?;
             let bar = progress_bar(episodes, &format!("eval {policy} {s}"));
             let report = match policy.as_str() {
                 "expert" | "expert-sensing" => {
@@ -347,9 +365,10 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&v)?);
             }
         }
-        Command::Render { policy, scenario: s, seed, out } => {
+        Command::Render { policy, scenario: s, seed, action_mode, out } => {
             let seed = non_negative("seed", seed)?;
             let mut cfg = scenario(&s)?;
+            set_action_mode(&mut cfg, action_mode.as_deref())?;
             let (trace, info) = if policy == "expert" {
                 pnp_actor::trace::trace_expert_episode(cfg, seed)?
             } else {
