@@ -302,6 +302,11 @@ fn end_to_end(transport: &str) {
     assert_eq!((data.len(), data.horizon()), (2, 600));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(c.runs().join(&run_id).join("eval/report.json")).unwrap()).unwrap();
     assert_eq!(report["learned"]["episodes"], 3);
+    // With a clone in the lineage, every policy of it is evaluated on the same seeds.
+    for p in ["bc", "airl-pick", "airl-place", "stage2"] {
+        assert_eq!(report["lineage"][p]["episodes"], 3, "{p} in {report}");
+    }
+    assert_eq!(report["learned"], report["lineage"]["stage2"]);
     assert_eq!(report["expert"]["episodes"], 3);
     let csv = std::fs::read_to_string(c.runs().join(&run_id).join("logs/scalars.csv")).unwrap();
     assert!(csv.contains("airl-pick/disc/disc_loss") && csv.contains("stage2/approx_kl"), "{csv}");

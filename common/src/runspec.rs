@@ -407,6 +407,9 @@ pub struct Airl {
     pub potential_hidden: Vec<i64>,
     /// Whether g sees the action; AIRL's transferable reward is state-only (false).
     pub use_action: bool,
+    /// imitation's running input normalization (`RunningNorm`) in g and h, updated only while
+    /// the discriminator trains. Off: the thesis's raw inputs.
+    pub normalize_input: bool,
 }
 
 impl Default for Airl {
@@ -422,6 +425,7 @@ impl Default for Airl {
             reward_hidden: vec![32],
             potential_hidden: vec![32, 32],
             use_action: false,
+            normalize_input: false,
         }
     }
 }

@@ -103,6 +103,7 @@ pub fn airl_config_from_spec(spec: &runspec::Airl, obs_dim: usize, act_dim: usiz
     reward_net.reward_hidden = spec.reward_hidden.clone();
     reward_net.potential_hidden = spec.potential_hidden.clone();
     reward_net.use_action = spec.use_action;
+    reward_net.normalize_input = spec.normalize_input;
     let config = AirlConfig {
         demo_batch_size: spec.demo_batch_size,
         n_disc_updates_per_round: spec.n_disc_updates_per_round,
