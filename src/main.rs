@@ -42,8 +42,9 @@ enum Command {
         /// file of another layout is refused, naming both.
         #[arg(long)]
         layout: Option<String>,
-        /// `absolute` or `delta`: what the policy's actions mean (the run spec's `action_mode`;
-        /// default: the scenario's, which is absolute in the presets).
+        /// `absolute` or `delta`: what the policy's actions mean. Default: for a policy inside a
+        /// run folder (`runs/<run>/<phase>/policy.pt`), the run spec's `action_mode`; otherwise
+        /// the scenario's (absolute in the presets).
         #[arg(long)]
         action_mode: Option<String>,
         /// `smooth`, `worn`, `harsh`, or a path to a scenario .toml.
@@ -211,6 +212,20 @@ fn policy_mean(net: &pnp_common::nets::LoadedActorCritic, obs: &[f32], d: i64) -
     })
 }
 
+/// The `action_mode` of the run a policy file belongs to (`<run>/<phase>/policy.pt` with the
+/// run's `spec.json` two levels up), if it is one.
+fn run_action_mode(policy: &std::path::Path) -> Result<Option<&'static str>> {
+    let Some(spec_path) = policy.parent().and_then(|p| p.parent()).map(|r| r.join("spec.json")) else { return Ok(None) };
+    if !spec_path.is_file() {
+        return Ok(None);
+    }
+    let spec = pnp_common::runspec::RunSpec::from_path(&spec_path).with_context(|| format!("the run spec of {}", policy.display()))?;
+    Ok(Some(match spec.action_mode {
+        pnp_common::runspec::ActionModeName::Absolute => "absolute",
+        pnp_common::runspec::ActionModeName::Delta => "delta",
+    }))
+}
+
 fn set_action_mode(cfg: &mut WorkcellConfig, mode: Option<&str>) -> Result<()> {
     cfg.motion.action_mode = match mode {
         None => return Ok(()),
@@ -266,7 +281,16 @@ fn run(cli: Cli) -> Result<()> {
                     let expert = pnp_actor::expert::ExpertConfig { sensing: policy == "expert-sensing", ..Default::default() };
                     pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, |done, _| bar.set_position(done))?
                 }
-                file => evaluate_policy_file(std::path::Path::new(file), layout.as_deref(), cfg, episodes, seed, &bar)?,
+                file => {
+                    let path = std::path::Path::new(file);
+                    if action_mode.is_none() {
+                        if let Some(mode) = run_action_mode(path)? {
+                            eprintln!("eval: action mode `{mode}` from the run spec next to {}", path.display());
+                            set_action_mode(&mut cfg, Some(mode))?;
+                        }
+                    }
+                    evaluate_policy_file(path, layout.as_deref(), cfg, episodes, seed, &bar)?
+                }
             };
             bar.finish_and_clear();
             if json {
