@@ -131,15 +131,14 @@ impl DemoRecorder {
     pub fn new(mut cfg: WorkcellConfig, phase: DemoPhase, noise: DemoNoise) -> Result<Self, DemoError> {
         cfg.task.episode_mode = EpisodeMode::FixedHorizon;
         let env = PnpEnv::new(cfg.clone())?;
-        let noisy = env
-            .obs_layout()
-            .features
+        let features = crate::task::obs::features(&cfg.task.obs_layout).expect("validated layout");
+        let noisy = features
+            .list
             .iter()
-            .map(|f| {
-                let mut parts = f.split('~');
-                let base = parts.next().unwrap_or_default();
-                let scale: f64 = parts.nth(1).and_then(|s| s.parse().ok()).unwrap_or(1.0);
-                if matches!(base, "ee_x" | "ee_y" | "ee_z" | "e_pick" | "e_place") { 1.0 / scale } else { 0.0 }
+            .map(|&f| {
+                use crate::task::obs::Feature::{EPick, EPlace, EeX, EeY, EeZ};
+                let scale = if features.scaled { f.affine().1 } else { 1.0 };
+                if matches!(f, EeX | EeY | EeZ | EPick | EPlace) { 1.0 / scale } else { 0.0 }
             })
             .collect();
         Ok(Self { cfg, phase, noise, env, expert: Expert::new(ExpertConfig::default()), noisy })

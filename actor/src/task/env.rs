@@ -75,6 +75,9 @@ struct Episode {
     /// Inactive errors are held at these values (eq. 3.1 and 3.2-3.3).
     held_e_pick: f64,
     held_e_place: f64,
+    /// The active pallet's position relative to the flange in a centred grip (the seat below
+    /// the place target), which the held-offset sensor reads against.
+    held_nominal: Vector3<f64>,
     prev_ee: Vector3<f64>,
     target: Vector3<f64>,
     target_phi: f64,
@@ -210,6 +213,7 @@ impl PnpEnv {
             place_target,
             held_e_pick: if holding { 0.0 } else { (ee - pick_target).norm() },
             held_e_place: (pick_target - place_target).norm(),
+            held_nominal: layout::place_seat(&cfg.layout, active) - place_target,
             prev_ee: ee,
             target: ee,
             target_phi: 0.0,
@@ -230,10 +234,8 @@ impl PnpEnv {
         if self.cell.grip_state() != GripState::Holding {
             return [0.0; 3];
         }
-        let a = self.ep.info.active;
-        let nominal = layout::place_seat(&self.cfg.layout, a) - layout::place_target(&self.cfg.layout, a);
-        let rel = self.cell.pallet_pose(a).translation.vector - self.cell.flange_pose().translation.vector;
-        (rel - nominal).into()
+        let rel = self.cell.pallet_pose(self.ep.info.active).translation.vector - self.cell.flange_pose().translation.vector;
+        (rel - self.ep.held_nominal).into()
     }
 
     /// The sensed values, drawn once per step so that `observe` stays a pure read.
