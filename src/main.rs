@@ -110,7 +110,7 @@ enum Command {
         scenario: String,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
         seed: i64,
-        /// `absolute` or `delta` (as for `pnp eval`).
+        /// `absolute` or `delta` (as for `pnp eval`, whose default it shares).
         #[arg(long)]
         action_mode: Option<String>,
         #[arg(long)]
@@ -397,10 +397,15 @@ fn run(cli: Cli) -> Result<()> {
                 pnp_actor::trace::trace_expert_episode(cfg, seed)?
             } else {
                 let path = std::path::Path::new(&policy);
+                if action_mode.is_none()
+                    && let Some(mode) = run_action_mode(path)?
+                {
+                    set_action_mode(&mut cfg, Some(mode))?;
+                }
                 let (net, layout) = load_policy_file(path, None)?;
                 cfg.task.obs_layout = layout.name.clone();
                 let d = layout.dim() as i64;
-                pnp_actor::trace::trace_episode(cfg, seed, |_, obs, _| policy_mean(&net, obs, d))?
+                pnp_actor::trace::trace_episode(cfg, seed, &policy, |_, obs, _| policy_mean(&net, obs, d))?
             };
             let files = pnp_actor::render::render_episode(&trace, &out)?;
             for f in &files {

@@ -10,7 +10,7 @@ use crate::task::{PnpEnv, ResetOptions, StepInfo};
 /// Runs one expert episode with `seed` and records what the pictures need.
 pub fn trace_expert_episode(cfg: WorkcellConfig, seed: u64) -> Result<(RenderTrace, StepInfo), CellError> {
     let mut expert = Expert::new(ExpertConfig::default());
-    trace_episode(cfg, seed, |env, _, first| {
+    trace_episode(cfg, seed, "expert", |env, _, first| {
         if first {
             expert.reset(env);
         }
@@ -18,9 +18,10 @@ pub fn trace_expert_episode(cfg: WorkcellConfig, seed: u64) -> Result<(RenderTra
     })
 }
 
-/// One whole-task episode of any policy: `act(env, obs, first_step)` gives the normalised
-/// action (a learned policy's mean, for one); the same reset as evaluation's episode `seed`.
-pub fn trace_episode(mut cfg: WorkcellConfig, seed: u64, mut act: impl FnMut(&PnpEnv, &[f32], bool) -> Vec<f32>) -> Result<(RenderTrace, StepInfo), CellError> {
+/// One whole-task episode of any policy, named `who` in the pictures' title: `act(env, obs,
+/// first_step)` gives the normalised action (a learned policy's mean, for one); the same reset
+/// as evaluation's episode `seed`.
+pub fn trace_episode(mut cfg: WorkcellConfig, seed: u64, who: &str, mut act: impl FnMut(&PnpEnv, &[f32], bool) -> Vec<f32>) -> Result<(RenderTrace, StepInfo), CellError> {
     cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
     let mut env = PnpEnv::new(cfg.clone())?;
     env.reset(seed, ResetOptions::default())?;
@@ -88,7 +89,7 @@ pub fn trace_episode(mut cfg: WorkcellConfig, seed: u64, mut act: impl FnMut(&Pn
     let place_slots = (0..n).map(|j| slot(layout::place_seat(&cfg.layout, j), placed[j as usize])).collect();
     let (ped_h, ped_r) = env.cell().arm().pedestal_height_radius_m();
     let trace = RenderTrace {
-        title: format!("expert · {} · seed {seed} · pallet {active}", cfg.scenario),
+        title: format!("{who} · {} · seed {seed} · pallet {active}", cfg.scenario),
         dt_s: cfg.timing.env_dt_s(),
         steps,
         pick_slots,
