@@ -42,7 +42,7 @@ enum Command {
         /// file of another layout is refused, naming both.
         #[arg(long)]
         layout: Option<String>,
-        /// `absolute` or `delta`: what the policy's actions mean. Default: for a policy inside a
+        /// `absolute`, `delta` or `residual`: what the policy's actions mean. Default: for a policy inside a
         /// run folder (`runs/<run>/<phase>/policy.pt`), the run spec's `action_mode`; otherwise
         /// the scenario's (absolute in the presets).
         #[arg(long)]
@@ -220,19 +220,16 @@ fn run_action_mode(policy: &std::path::Path) -> Result<Option<&'static str>> {
         return Ok(None);
     }
     let spec = pnp_common::runspec::RunSpec::from_path(&spec_path).with_context(|| format!("the run spec of {}", policy.display()))?;
-    Ok(Some(match spec.action_mode {
-        pnp_common::runspec::ActionModeName::Absolute => "absolute",
-        pnp_common::runspec::ActionModeName::Delta => "delta",
-    }))
+    Ok(Some(spec.action_mode.as_str()))
 }
 
 fn set_action_mode(cfg: &mut WorkcellConfig, mode: Option<&str>) -> Result<()> {
-    cfg.motion.action_mode = match mode {
-        None => return Ok(()),
-        Some("absolute") => pnp_actor::config::ActionMode::Absolute,
-        Some("delta") => pnp_actor::config::ActionMode::Delta,
-        Some(other) => bail!("--action-mode must be `absolute` or `delta`, got `{other}`"),
+    let Some(mode) = mode else { return Ok(()) };
+    let Some(m) = pnp_common::runspec::ActionModeName::parse(mode) else {
+        let known: Vec<_> = pnp_common::runspec::ActionModeName::ALL.iter().map(|m| m.as_str()).collect();
+        bail!("--action-mode must be one of {known:?}, got `{mode}`");
     };
+    cfg.motion.action_mode = m.into();
     Ok(())
 }
 
@@ -281,6 +278,9 @@ fn run(cli: Cli) -> Result<()> {
                     let expert = pnp_actor::expert::ExpertConfig { sensing: policy == "expert-sensing", ..Default::default() };
                     pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, |done, _| bar.set_position(done))?
                 }
+                // The zero action: in residual mode, the base expert alone (the residual's
+                // starting point).
+                "zero" => pnp_actor::eval::evaluate_policy(cfg, "zero", episodes, seed, |_| vec![0.0; pnp_actor::task::ACT_DIM], |done, _| bar.set_position(done))?,
                 file => {
                     let path = std::path::Path::new(file);
                     if action_mode.is_none() {

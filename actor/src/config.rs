@@ -226,10 +226,13 @@ pub struct MotionConfig {
     /// Action normalisation bounds (eq. 3.5): x, y, z, phi.
     pub workspace_min: [f64; 4],
     pub workspace_max: [f64; 4],
-    /// `absolute` (eq. 3.4) or `delta` (bounded increments of the current target).
+    /// `absolute` (eq. 3.4), `delta` (bounded increments of the current target) or `residual`
+    /// (a bounded correction to the blind expert's command).
     pub action_mode: ActionMode,
     /// Largest increment per step in delta mode, per axis (m, m, m, rad).
     pub delta_max: [f64; 4],
+    /// Largest correction of the expert's target in residual mode, per axis (m, m, m, rad).
+    pub residual_max: [f64; 4],
     /// Smoothing of the policy's command before the controller (thesis ch. 3, action filter).
     pub filter: crate::task::filter::ActionFilterConfig,
 }
@@ -244,6 +247,7 @@ impl Default for MotionConfig {
             workspace_max: [1.2, 1.7, 2.1, std::f64::consts::PI],
             action_mode: ActionMode::Absolute,
             delta_max: [0.05, 0.05, 0.05, 0.1],
+            residual_max: [0.02, 0.02, 0.01, 0.05],
             filter: crate::task::filter::ActionFilterConfig::default(),
         }
     }
@@ -254,6 +258,21 @@ impl Default for MotionConfig {
 pub enum ActionMode {
     Absolute,
     Delta,
+    /// Residual reinforcement learning (as used for industrial insertion): the blind expert
+    /// runs inside the environment, and x, y, z, phi in [-1, 1] shift its target by up to
+    /// `residual_max`; the grip stays the expert's (g is ignored). A zero action is the expert.
+    Residual,
+}
+
+impl From<pnp_common::runspec::ActionModeName> for ActionMode {
+    fn from(m: pnp_common::runspec::ActionModeName) -> Self {
+        use pnp_common::runspec::ActionModeName as N;
+        match m {
+            N::Absolute => ActionMode::Absolute,
+            N::Delta => ActionMode::Delta,
+            N::Residual => ActionMode::Residual,
+        }
+    }
 }
 
 /// Wear and randomisation (stage 2).
@@ -517,6 +536,11 @@ impl WorkcellConfig {
                         return bad("motion.workspace_min", format!("the {what} target of pallet {i} ({:.3}, {:.3}, {:.3}) lies outside motion.workspace_min/max", t.x, t.y, t.z));
                     }
                 }
+            }
+        }
+        for (field, v) in [("motion.delta_max", self.motion.delta_max), ("motion.residual_max", self.motion.residual_max)] {
+            if v.iter().any(|x| !(*x > 0.0)) {
+                return bad(field, format!("every bound must be positive, got {v:?}"));
             }
         }
         if !(self.motion.max_speed_m_s > 0.0) || !(self.motion.max_accel_m_s2 > 0.0) {

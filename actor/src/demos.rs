@@ -195,6 +195,14 @@ impl DemoRecorder {
         above_pick[0] *= 3.0;
         above_pick[1] *= 3.0;
         expert.via_offsets = crate::expert::ViaOffsets { above_pick, approach_pick: via(), approach_place: via(), above_place: via() };
+        // Residual mode: the demonstrator is the environment's own expert plus the action noise,
+        // so the recorded action is the noise alone. This expert then only tracks the phase (for
+        // the pick demonstrations' hold), unperturbed, so that it stays in step with the base.
+        let residual = env.base_plan().is_some();
+        if residual {
+            expert.via_offsets = Default::default();
+            expert.extra_close_dwell_s = 0.0;
+        }
         expert.reset(env);
         env.observe(&mut obs[..d]);
         stage[0] = env.info().stage;
@@ -207,6 +215,9 @@ impl DemoRecorder {
         let mut grip_wait = 0u32;
         for t in 0..horizon {
             let mut a = expert.act(env);
+            if residual {
+                a = [0.0; ACT_DIM];
+            }
             for (n, s) in ar.iter_mut().zip(noise.action_sigma) {
                 let e: f64 = StandardNormal.sample(&mut rng);
                 *n = rho * *n + innovation * s * e;

@@ -95,6 +95,10 @@ pub struct Expert {
     /// then corrects from there to the exact grip and place points, which shows a cloned policy
     /// how to recover from its own errors on the way in (thesis 4.1.1, "perturbed" paths).
     pub via_offsets: ViaOffsets,
+    /// Where the flange was actually sent, relative to the waypoint (residual mode: the
+    /// policy's correction of the last step). A waypoint counts as reached when the flange is
+    /// at the corrected point, so that a correction does not stall the state machine.
+    pub reach_shift: Vector3<f64>,
 }
 
 /// Offsets (m) added to the expert's intermediate waypoints; the grip and place points
@@ -109,7 +113,7 @@ pub struct ViaOffsets {
 
 impl Expert {
     pub fn new(cfg: ExpertConfig) -> Self {
-        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2], via_offsets: ViaOffsets::default() }
+        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2], via_offsets: ViaOffsets::default(), reach_shift: Vector3::zeros() }
     }
 
     /// Starts an episode: from home, or (holding) from above the pick.
@@ -118,6 +122,7 @@ impl Expert {
         self.entered_s = env.cell().time_s();
         self.attempts = 0;
         self.held_offset = [0.0; 2];
+        self.reach_shift = Vector3::zeros();
         let (pick, place) = env.targets();
         let arm = env.cell().arm();
         let reach = |p: Vector3<f64>, z: f64| match arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z) {
@@ -237,6 +242,12 @@ impl Expert {
     /// Advances the state machine on the current state of `env` and returns the action for the
     /// next step, normalised like the policy's.
     pub fn act(&mut self, env: &PnpEnv) -> [f32; ACT_DIM] {
+        let (target, phi, close) = self.plan(env);
+        env.normalize(&target, phi, close)
+    }
+
+    /// [`Expert::act`] in the cell's units: the flange target (m), phi (rad) and the grip.
+    pub fn plan(&mut self, env: &PnpEnv) -> (Vector3<f64>, f64, bool) {
         if self.cfg.sensing && env.cell().grip_state() == crate::cell::GripState::Holding {
             // A running mean of the noisy readings while carrying (about 10 steps).
             let o = env.sensed_held_offset();
@@ -249,7 +260,7 @@ impl Expert {
         let stage = env.info().stage;
         loop {
             let (target, _) = self.waypoint(env, self.state);
-            let reached = (ee - target).norm() <= self.tolerance(self.state);
+            let reached = (ee - target - self.reach_shift).norm() <= self.tolerance(self.state);
             let dwelt = now - self.entered_s;
             let next = match self.state {
                 Waypoint::Close if dwelt >= self.cfg.close_dwell_s + self.extra_close_dwell_s => {
@@ -284,6 +295,6 @@ impl Expert {
             }
         }
         let (target, close) = self.waypoint(env, self.state);
-        env.normalize(&target, 0.0, close)
+        (target, 0.0, close)
     }
 }

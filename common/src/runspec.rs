@@ -171,6 +171,23 @@ pub enum ActionModeName {
     #[default]
     Absolute,
     Delta,
+    Residual,
+}
+
+impl ActionModeName {
+    pub const ALL: [ActionModeName; 3] = [ActionModeName::Absolute, ActionModeName::Delta, ActionModeName::Residual];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ActionModeName::Absolute => "absolute",
+            ActionModeName::Delta => "delta",
+            ActionModeName::Residual => "residual",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.as_str() == s)
+    }
 }
 
 /// The scenario of each phase: a preset name (`smooth`, `worn`, `harsh`) or a path to a

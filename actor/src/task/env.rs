@@ -88,6 +88,10 @@ struct Episode {
     recent_pallet: Vec<Vector3<f64>>,
     /// What the sensors of the `sensing` layout read this step (noise included).
     sensed: Sensed,
+    /// Residual mode: the base expert's command for the next step (target, phi, grip), and the
+    /// correction the policy applied to the last one (m).
+    base_plan: (Vector3<f64>, f64, bool),
+    residual_shift: Vector3<f64>,
     done: bool,
 }
 
@@ -114,6 +118,8 @@ pub struct PnpEnv {
     /// The action filter (thesis ch. 3), reset with the episode; a clipped pass-through when
     /// disabled.
     filter: ActionFilter,
+    /// Residual mode: the blind expert whose command the policy corrects.
+    base: Option<Box<crate::expert::Expert>>,
 }
 
 impl PnpEnv {
@@ -123,8 +129,9 @@ impl PnpEnv {
         let cell = Workcell::new(cfg.clone())?;
         let control_dt_s = cfg.timing.physics_steps_per_env_step as f64 * cfg.timing.physics_dt_s();
         let filter = ActionFilter::new(cfg.motion.filter.clone(), control_dt_s);
+        let base = (cfg.motion.action_mode == ActionMode::Residual).then(|| Box::new(crate::expert::Expert::new(Default::default())));
         let mut env =
-            Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0, sensor_rng: ChaCha8Rng::seed_from_u64(0), filter };
+            Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0, sensor_rng: ChaCha8Rng::seed_from_u64(0), filter, base };
         env.reset(0, ResetOptions::default())?;
         Ok(env)
     }
@@ -225,7 +232,17 @@ impl PnpEnv {
         self.sensor_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5E45_0A15);
         self.filter.reset();
         self.sense(0.0, 0.0);
+        if let Some(mut base) = self.base.take() {
+            base.reset(self);
+            self.ep.base_plan = base.plan(self);
+            self.base = Some(base);
+        }
         Ok(())
+    }
+
+    /// Residual mode: the base expert's command for the next step (target, phi, grip).
+    pub fn base_plan(&self) -> Option<(Vector3<f64>, f64, bool)> {
+        self.base.as_ref().map(|_| self.ep.base_plan)
     }
 
     /// The held pallet's offset from a centred grip: its position relative to the flange, less
@@ -314,10 +331,18 @@ impl PnpEnv {
                     let cur = if i < 3 { self.ep.target[i] } else { self.ep.target_phi };
                     cur + a * m.delta_max[i]
                 }
+                ActionMode::Residual => {
+                    let (t, phi, _) = self.ep.base_plan;
+                    (if i < 3 { t[i] } else { phi }) + a * m.residual_max[i]
+                }
             }
             .clamp(m.workspace_min[i], m.workspace_max[i]);
         }
-        Ok((Vector3::new(out[0], out[1], out[2]), out[3], action[4] > 0.0))
+        let close = match m.action_mode {
+            ActionMode::Residual => self.ep.base_plan.2,
+            _ => action[4] > 0.0,
+        };
+        Ok((Vector3::new(out[0], out[1], out[2]), out[3], close))
     }
 
     /// The normalised action that commands `target`, `phi` and the grip (eq. 3.5), for the
@@ -329,10 +354,12 @@ impl PnpEnv {
         for i in 0..4 {
             let x = match m.action_mode {
                 ActionMode::Absolute => vals[i],
-                ActionMode::Delta => {
-                    let cur = if i < 3 { self.ep.target[i] } else { self.ep.target_phi };
-                    let d = (vals[i] - cur) / m.delta_max[i];
-                    a[i] = d.clamp(-1.0, 1.0) as f32;
+                ActionMode::Delta | ActionMode::Residual => {
+                    let (origin, bound) = match m.action_mode {
+                        ActionMode::Delta => (if i < 3 { self.ep.target[i] } else { self.ep.target_phi }, m.delta_max[i]),
+                        _ => (if i < 3 { self.ep.base_plan.0[i] } else { self.ep.base_plan.1 }, m.residual_max[i]),
+                    };
+                    a[i] = ((vals[i] - origin) / bound).clamp(-1.0, 1.0) as f32;
                     continue;
                 }
             };
@@ -356,6 +383,9 @@ impl PnpEnv {
         let (n_phys, horizon) = (cfg.timing.physics_steps_per_env_step, cfg.timing.horizon_steps);
         let (task, reward_cfg) = (&cfg.task, &cfg.reward);
         let mode = cfg.task.episode_mode;
+        if self.base.is_some() {
+            self.ep.residual_shift = target - self.ep.base_plan.0;
+        }
         self.ep.target = target;
         self.ep.target_phi = phi;
         // After the episode has been decided (fixed-horizon mode), the robot still moves but the
@@ -434,6 +464,11 @@ impl PnpEnv {
         let terminated = mode == EpisodeMode::TerminateOnSuccess && decided;
         let truncated = !terminated && self.ep.info.episode_steps >= horizon;
         self.ep.done = terminated || truncated;
+        if let Some(mut base) = self.base.take() {
+            base.reach_shift = self.ep.residual_shift;
+            self.ep.base_plan = base.plan(self);
+            self.base = Some(base);
+        }
         self.observe(obs_out);
         Ok(StepOutcome { reward: r.total, terminated, truncated, info: self.ep.info })
     }

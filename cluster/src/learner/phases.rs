@@ -68,10 +68,7 @@ impl RunCtx<'_> {
     fn env_config(&self, phase: Phase) -> anyhow::Result<WorkcellConfig> {
         let mut cfg = WorkcellConfig::scenario(self.spec.scenario.of(phase)).with_context(|| format!("scenario of phase {}", phase.as_str()))?;
         cfg.task.obs_layout = self.layout.name.clone();
-        cfg.motion.action_mode = match self.spec.action_mode {
-            pnp_common::runspec::ActionModeName::Absolute => pnp_actor::config::ActionMode::Absolute,
-            pnp_common::runspec::ActionModeName::Delta => pnp_actor::config::ActionMode::Delta,
-        };
+        cfg.motion.action_mode = self.spec.action_mode.into();
         cfg.task.episode_mode = match phase {
             Phase::Demos | Phase::Bc | Phase::AirlPick | Phase::AirlPlace => EpisodeMode::FixedHorizon,
             Phase::Stage2 | Phase::Eval => EpisodeMode::TerminateOnSuccess,
