@@ -233,6 +233,11 @@ pub struct MotionConfig {
     pub delta_max: [f64; 4],
     /// Largest correction of the expert's target in residual mode, per axis (m, m, m, rad).
     pub residual_max: [f64; 4],
+    /// Residual mode: correct the expert only while the gripper holds the pallet (the carry, the
+    /// place and the seat; the pick stays the expert's, which picks every pallet). A residual
+    /// on the insertion phase only, as in residual RL for industrial insertion: exploration
+    /// noise at the pick would cost grips and teach nothing the seat needs.
+    pub residual_while_holding: bool,
     /// Smoothing of the policy's command before the controller (thesis ch. 3, action filter).
     pub filter: crate::task::filter::ActionFilterConfig,
 }
@@ -247,7 +252,8 @@ impl Default for MotionConfig {
             workspace_max: [1.2, 1.7, 2.1, std::f64::consts::PI],
             action_mode: ActionMode::Absolute,
             delta_max: [0.05, 0.05, 0.05, 0.1],
-            residual_max: [0.02, 0.02, 0.01, 0.05],
+            residual_max: [0.02, 0.02, 0.03, 0.05],
+            residual_while_holding: true,
             filter: crate::task::filter::ActionFilterConfig::default(),
         }
     }

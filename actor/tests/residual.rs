@@ -25,8 +25,9 @@ fn a_zero_residual_does_what_the_expert_does() {
     assert_eq!((zero.pick, zero.place, zero.env_steps), (expert.pick, expert.place, expert.env_steps), "zero residual {zero:?} vs expert {expert:?}");
 }
 
-/// Whatever the policy outputs, the flange target stays within `residual_max` of the expert's,
-/// the grip is the expert's, and the state machine still finishes the task under small noise.
+/// Whatever the policy outputs, the flange target stays within `residual_max` of the expert's
+/// (and is the expert's until the grip holds), the grip is the expert's, and the state machine
+/// still finishes the task under small noise.
 #[test]
 fn the_correction_is_bounded_and_the_grip_is_the_experts() {
     let cfg = residual("smooth");
@@ -45,6 +46,10 @@ fn the_correction_is_bounded_and_the_grip_is_the_experts() {
             *x = if big { rng.random_range(-3.0..3.0) } else { rng.random_range(-0.05..0.05) };
         }
         let (target, phi, close) = env.denormalize(&a).unwrap();
+        if env.cell().grip_state() != pnp_actor::cell::GripState::Holding {
+            // `residual_while_holding` (the default): the pick is the expert's alone.
+            assert_eq!((target, phi), (base, base_phi), "no correction before the grip");
+        }
         for i in 0..3 {
             assert!((target[i] - base[i]).abs() <= bound[i] + 1e-9, "axis {i}: {} vs base {}", target[i], base[i]);
         }

@@ -53,7 +53,16 @@ pub enum Work {
     /// actor a is seeded `seed + a * workcells + k`; episodes continue across rounds. `sync`:
     /// wait for the next policy version after each round (exact on-policy); otherwise go on
     /// with the newest weights at hand.
-    Train { seed: u64, rollout_steps: u32, workcells: u32, sync: bool, start: Start },
+    /// `noise_correlation`: rho of the exploration noise (`ppo.noise_correlation`).
+    Train {
+        seed: u64,
+        rollout_steps: u32,
+        workcells: u32,
+        sync: bool,
+        start: Start,
+        #[serde(default)]
+        noise_correlation: f64,
+    },
     /// Deterministic evaluation: claim episode indices; episode i is seeded `seed + i` (the
     /// same randomization for the policy and the expert) and sent as one chunk of its steps.
     Eval { policy: EvalPolicy, seed: u64, episodes: u64 },

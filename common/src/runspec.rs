@@ -519,6 +519,13 @@ pub struct Ppo {
     /// Running observation normalization (off: the thesis found it hurt, 4.1.1).
     pub normalize_obs: bool,
     pub normalize_reward: bool,
+    /// Step-to-step correlation rho of the actors' exploration noise, in [0, 1): each workcell's
+    /// noise is eps_t = rho eps_{t-1} + sqrt(1 - rho^2) z_t, restarted each episode, so each
+    /// action stays N(mean, sigma^2) while the noise drifts over about 1 / (1 - rho) steps
+    /// (temporally correlated exploration, as DDPG's Ornstein-Uhlenbeck noise). An effect that
+    /// builds up over many steps (pressing a pallet into its seat) then shows in the return. 0:
+    /// independent noise, Stable-Baselines3's.
+    pub noise_correlation: f64,
     pub net: PpoNet,
 }
 
@@ -541,6 +548,7 @@ impl Default for Ppo {
             normalize_advantage: true,
             normalize_obs: false,
             normalize_reward: false,
+            noise_correlation: 0.0,
             net: PpoNet::default(),
         }
     }
@@ -779,12 +787,16 @@ impl RunSpec {
             return invalid("phases", "`phases` must name at least one phase");
         };
         for pair in self.phases.windows(2) {
-            let next_ok = pair[1].index() == pair[0].index() + 1 || (pair[0] == Phase::Demos && pair[1] == Phase::AirlPick);
+            // `bc` may be left out, and so may AIRL after a clone (stage 2 on the environment's reward
+            // alone: the residual runs and the env-reward ablation).
+            let next_ok = pair[1].index() == pair[0].index() + 1
+                || (pair[0] == Phase::Demos && pair[1] == Phase::AirlPick)
+                || (pair[0] == Phase::Bc && pair[1] == Phase::Stage2);
             if !next_ok {
                 return invalid(
                     "phases",
                     format!(
-                        "`phases` must be a contiguous part of demos, bc, airl-pick, airl-place, stage2, eval in that order (only `bc` may be left out), got `{}` after `{}`",
+                        "`phases` must be a contiguous part of demos, bc, airl-pick, airl-place, stage2, eval in that order (only `bc`, or the AIRL phases after `bc`, may be left out), got `{}` after `{}`",
                         pair[1], pair[0]
                     ),
                 );
@@ -875,6 +887,9 @@ impl RunSpec {
         if p.n_epochs == 0 {
             return invalid("ppo.n_epochs", "`ppo.n_epochs` must be at least 1, got 0");
         }
+        if !(0.0..1.0).contains(&p.noise_correlation) {
+            return invalid("ppo.noise_correlation", format!("`ppo.noise_correlation` must be in [0, 1), got {}", p.noise_correlation));
+        }
         match &p.learning_rate {
             LearningRate::Constant(v) if !positive(*v) => {
                 return invalid("ppo.learning_rate", format!("`ppo.learning_rate` must be positive, got {v}"));
@@ -940,6 +955,14 @@ impl RunSpec {
             }
             if !(0.0..0.5).contains(&b.validation_fraction) {
                 return invalid("bc.validation_fraction", format!("`bc.validation_fraction` must be in [0, 0.5), got {}", b.validation_fraction));
+            }
+        }
+        if self.runs(Phase::Bc) && self.runs(Phase::Stage2) && !self.runs(Phase::AirlPick) {
+            // Stage 2 straight after the clone: there are no reward nets to weigh.
+            for (key, w) in [("w_airl_pick", self.stage2.w_airl_pick), ("w_airl_place", self.stage2.w_airl_place)] {
+                if w != 0.0 {
+                    return invalid(&format!("stage2.{key}"), format!("`stage2.{key}` must be 0 when `phases` leave out AIRL (no reward net to weigh), got {w}"));
+                }
             }
         }
         if self.runs(Phase::AirlPick) || self.runs(Phase::AirlPlace) {
@@ -1218,14 +1241,21 @@ mod tests {
     }
 
     #[test]
-    fn bc_is_the_one_phase_a_pipeline_may_leave_out() {
+    fn bc_or_airl_after_bc_may_be_left_out_and_nothing_else() {
         let with = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\", \"bc\", \"airl-pick\"]", "<test>").unwrap();
         assert!(with.runs(Phase::Bc));
         let without = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\", \"airl-pick\"]", "<test>").unwrap();
         assert!(!without.runs(Phase::Bc));
-        let err = spec_err("name = \"x\"\nphases = [\"demos\", \"airl-place\"]");
-        assert_names(&err, &["phases"]);
-        assert!(err.to_string().contains("only `bc` may be left out"), "{err}");
+        let no_airl = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\", \"bc\", \"stage2\", \"eval\"]\n[stage2]\nw_airl_pick = 0.0\nw_airl_place = 0.0", "<test>").unwrap();
+        assert!(!no_airl.runs(Phase::AirlPick) && no_airl.runs(Phase::Stage2));
+        // Without AIRL, a nonzero AIRL weight has no net to weigh.
+        let err = spec_err("name = \"x\"\nphases = [\"demos\", \"bc\", \"stage2\"]");
+        assert_names(&err, &["stage2.w_airl_pick"]);
+        for bad in ["[\"demos\", \"airl-place\"]", "[\"demos\", \"stage2\"]", "[\"demos\", \"bc\", \"airl-place\"]"] {
+            let err = spec_err(&format!("name = \"x\"\nphases = {bad}"));
+            assert_names(&err, &["phases"]);
+            assert!(err.to_string().contains("only `bc`, or the AIRL phases after `bc`, may be left out"), "{err}");
+        }
         let err = spec_err("name = \"x\"\nphases = [\"demos\", \"bc\"]\n[bc]\nlog_std_init = [0.0]");
         assert_names(&err, &["bc.log_std_init"]);
         assert_eq!(default_run_spec().layout_name(), "sensing:scaled");

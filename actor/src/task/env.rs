@@ -323,8 +323,9 @@ impl PnpEnv {
         }
         let m = &self.cfg.motion;
         let mut out = [0.0; 4];
+        let ignored = m.action_mode == ActionMode::Residual && m.residual_while_holding && self.cell.grip_state() != GripState::Holding;
         for i in 0..4 {
-            let a = (action[i] as f64).clamp(-1.0, 1.0);
+            let a = if ignored { 0.0 } else { (action[i] as f64).clamp(-1.0, 1.0) };
             out[i] = match m.action_mode {
                 ActionMode::Absolute => m.workspace_min[i] + (a + 1.0) / 2.0 * (m.workspace_max[i] - m.workspace_min[i]),
                 ActionMode::Delta => {

@@ -1,5 +1,5 @@
 //! Policy inference in the actor: the actor-critic net of a policy weight blob, on CPU, no
-//! gradients. Sampling noise comes from the actor's own seeded stream, so one actor with the
+//! gradients. The sampling noise is the actor's (its own seeded stream), so one actor with the
 //! same seed and weights takes the same actions.
 
 use std::path::Path;
@@ -7,7 +7,6 @@ use std::path::Path;
 use anyhow::Context;
 use pnp_common::nets::{load_actor_critic_bytes, LoadedActorCritic};
 use pnp_common::ObsLayout;
-use pnp_learner::rng::LearnerRng;
 use pnp_transport::ReceivedWeights;
 use tch::{Device, Kind, Tensor};
 
@@ -30,12 +29,11 @@ impl Policy {
         Tensor::from_slice(v).view([(v.len() / cols) as i64, cols as i64]).to_kind(Kind::Float)
     }
 
-    /// Samples actions for a batch of observations: `(actions [n, act_dim], log_probs [n])`.
-    pub fn sample(&self, obs: &[f32], rng: &mut LearnerRng) -> (Vec<f32>, Vec<f32>) {
-        let n = obs.len() / self.obs_dim;
-        let noise = rng.normals(n * self.act_dim);
+    /// Samples actions for a batch of observations, `(actions [n, act_dim], log_probs [n])`,
+    /// with the unit-normal noise given (`[n * act_dim]`, the actor's exploration noise).
+    pub fn sample_with_noise(&self, obs: &[f32], noise: &[f32]) -> (Vec<f32>, Vec<f32>) {
         tch::no_grad(|| {
-            let (a, lp) = self.net.policy.sample_with_noise(&self.tensor(obs, self.obs_dim), &self.tensor(&noise, self.act_dim));
+            let (a, lp) = self.net.policy.sample_with_noise(&self.tensor(obs, self.obs_dim), &self.tensor(noise, self.act_dim));
             (to_vec(&a), to_vec(&lp))
         })
     }

@@ -82,7 +82,9 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
                 }
             })
         }
-        Work::Train { seed, rollout_steps, workcells, sync, start } => train(ctx, end.as_mut(), cfg, *seed, *rollout_steps as usize, *workcells as usize, *sync, *start),
+        Work::Train { seed, rollout_steps, workcells, sync, start, noise_correlation } => {
+            train(ctx, end.as_mut(), cfg, *seed, *rollout_steps as usize, *workcells as usize, *sync, *start, *noise_correlation)
+        }
     };
     // Whatever was sent reaches the learner before this actor registers again.
     let _ = end.flush(Duration::from_secs(5));
@@ -117,7 +119,7 @@ fn episodes(ctx: &Ctx, end: &mut dyn ActorEnd, mut run: impl FnMut(u64) -> anyho
 }
 
 #[allow(clippy::too_many_arguments)]
-fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, steps: usize, k: usize, sync: bool, start: Start) -> anyhow::Result<()> {
+fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, steps: usize, k: usize, sync: bool, start: Start, rho: f64) -> anyhow::Result<()> {
     let start = match start {
         Start::Home => EpisodeStart::Home,
         Start::Holding => EpisodeStart::Holding,
@@ -138,6 +140,8 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
         reset(env, j, 0, &mut obs[j * d..(j + 1) * d])?;
     }
     let mut rng = LearnerRng::seed_from_u64(first ^ 0xAC70_45EE);
+    // Each workcell's exploration noise (unit normal per step; an AR(1) walk when rho > 0).
+    let mut noise = ExplorationNoise::new(k, ACT_DIM, rho as f32);
     let mut policy: Option<Policy> = None;
     let mut round = 0u64;
     let mut next = vec![0f32; d];
@@ -157,7 +161,7 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
         ctx.counters.policy_version.store(p.version, Ordering::Relaxed);
         let mut rows: Vec<Rows> = (0..k).map(|_| Rows::new(d)).collect();
         for _ in 0..steps {
-            let (actions, log_probs) = p.sample(&obs, &mut rng);
+            let (actions, log_probs) = p.sample_with_noise(&obs, noise.next(&mut rng));
             for (j, env) in envs.iter_mut().enumerate() {
                 let a = &actions[j * ACT_DIM..(j + 1) * ACT_DIM];
                 let clipped: Vec<f32> = a.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
@@ -166,6 +170,7 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
                 rows[j].push_outcome(&obs[j * d..(j + 1) * d], &next, a, log_probs[j], stage, &out);
                 if out.terminated || out.truncated {
                     episode_no[j] += 1;
+                    noise.restart(j);
                     reset(env, j, episode_no[j], &mut obs[j * d..(j + 1) * d])?;
                 } else {
                     obs[j * d..(j + 1) * d].copy_from_slice(&next);
@@ -184,6 +189,40 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
         round += 1;
     }
     Ok(())
+}
+
+/// The actors' exploration noise: per workcell, eps_t = rho eps_{t-1} + sqrt(1 - rho^2) z_t with
+/// z_t unit normal, restarted from a fresh draw each episode, so each step's noise is unit
+/// normal whatever rho (`ppo.noise_correlation`). With rho = 0 it is the plain stream of normals.
+struct ExplorationNoise {
+    eps: Vec<f32>,
+    fresh: Vec<bool>,
+    act_dim: usize,
+    rho: f32,
+}
+
+impl ExplorationNoise {
+    fn new(workcells: usize, act_dim: usize, rho: f32) -> Self {
+        Self { eps: vec![0.0; workcells * act_dim], fresh: vec![true; workcells], act_dim, rho }
+    }
+
+    /// The next step's noise of every workcell, `[workcells * act_dim]`.
+    fn next(&mut self, rng: &mut LearnerRng) -> &[f32] {
+        let z = rng.normals(self.eps.len());
+        let innovation = (1.0 - self.rho * self.rho).sqrt();
+        for (j, fresh) in self.fresh.iter_mut().enumerate() {
+            let range = j * self.act_dim..(j + 1) * self.act_dim;
+            for (e, z) in self.eps[range.clone()].iter_mut().zip(&z[range]) {
+                *e = if *fresh { *z } else { self.rho * *e + innovation * z };
+            }
+            *fresh = false;
+        }
+        &self.eps
+    }
+
+    fn restart(&mut self, workcell: usize) {
+        self.fresh[workcell] = true;
+    }
 }
 
 /// Waits for weights newer than `have` while the assignment lasts.
@@ -286,4 +325,49 @@ fn flags(info: &StepInfo, terminated: bool, truncated: bool, (grip_failed, viola
     set(grip_failed, StepFlags::GRIP_FAILURE);
     set(violated, StepFlags::SAFETY_VIOLATION);
     f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ExplorationNoise;
+    use pnp_learner::rng::LearnerRng;
+
+    fn moments(rho: f32) -> (f64, f64, f64) {
+        let mut rng = LearnerRng::seed_from_u64(3);
+        let mut noise = ExplorationNoise::new(2, 1, rho);
+        let (mut prev, mut n, mut s2, mut lag1) = (None::<f32>, 0.0, 0.0, 0.0);
+        for t in 0..40_000 {
+            if t % 400 == 0 {
+                noise.restart(0);
+                prev = None;
+            }
+            let e = noise.next(&mut rng)[0];
+            s2 += (e * e) as f64;
+            if let Some(p) = prev {
+                lag1 += (p * e) as f64;
+                n += 1.0;
+            }
+            prev = Some(e);
+        }
+        (s2 / 40_000.0, lag1 / n, n)
+    }
+
+    #[test]
+    fn the_noise_keeps_unit_variance_and_has_the_asked_correlation() {
+        for rho in [0.0f32, 0.9] {
+            let (var, lag1, _) = moments(rho);
+            assert!((var - 1.0).abs() < 0.05, "rho {rho}: variance {var}");
+            assert!((lag1 - rho as f64).abs() < 0.05, "rho {rho}: lag-1 correlation {lag1}");
+        }
+    }
+
+    #[test]
+    fn without_correlation_the_noise_is_the_plain_stream_of_normals() {
+        let mut a = LearnerRng::seed_from_u64(5);
+        let mut b = LearnerRng::seed_from_u64(5);
+        let mut noise = ExplorationNoise::new(3, 5, 0.0);
+        for _ in 0..10 {
+            assert_eq!(noise.next(&mut a).to_vec(), b.normals(15));
+        }
+    }
 }

@@ -330,7 +330,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     let k = ctx.spec.cluster.workcells_per_actor as u32;
     let sync = ctx.spec.cluster.mode == SyncMode::Sync;
     let max_lag = if sync { 0 } else { ctx.spec.cluster.max_policy_lag.unwrap_or(1) };
-    let work = Work::Train { seed: ctx.spec.seeds.of(phase), rollout_steps: cfg.num_steps as u32, workcells: k, sync, start: t.start };
+    let work = Work::Train { seed: ctx.spec.seeds.of(phase), rollout_steps: cfg.num_steps as u32, workcells: k, sync, start: t.start, noise_correlation: ctx.spec.ppo.noise_correlation };
     ctx.actors.assign(ctx.assignment(phase, &env, work), 0);
     let mut blob = ctx.policy_blob(&ppo)?;
     publish(ctx, &blob)?;
@@ -628,9 +628,11 @@ fn reward_kind(kind: AirlPhaseKind) -> NetKind {
 // ---------------------------------------------------------------------------------------------
 // stage 2
 
+/// r = w_env r_env + w_airl g_k, with the reward net of the stage the step is in. A net whose
+/// weight is 0 is not loaded (a run without AIRL trains on the environment's reward alone).
 struct Stage2Rewards {
-    pick: (tch::nn::VarStore, pnp_common::nets::RewardNet),
-    place: (tch::nn::VarStore, pnp_common::nets::RewardNet),
+    pick: Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>,
+    place: Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>,
 }
 
 impl Rewards for Stage2Rewards {
@@ -643,8 +645,13 @@ impl Rewards for Stage2Rewards {
                 let t = c.rewards.len();
                 let obs = Tensor::from_slice(&c.obs).view([t as i64, d as i64]).to_kind(Kind::Float);
                 let act = Tensor::from_slice(&c.actions).view([t as i64, ACT_DIM as i64]).clamp(-1.0, 1.0);
-                let g = |n: &pnp_common::nets::RewardNet| -> Vec<f32> { tch::no_grad(|| Vec::<f32>::try_from(n.g(&obs, &act).flatten(0, -1)).expect("f32")) };
-                let (gp, gl) = (g(&self.pick.1), g(&self.place.1));
+                let g = |n: &Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>| -> Vec<f32> {
+                    match n {
+                        Some((_, n)) => tch::no_grad(|| Vec::<f32>::try_from(n.g(&obs, &act).flatten(0, -1)).expect("f32")),
+                        None => vec![0.0; t],
+                    }
+                };
+                let (gp, gl) = (g(&self.pick), g(&self.place));
                 (0..t)
                     .map(|i| {
                         let airl = if c.stage[i] == 0 { s2.w_airl_pick * gp[i] as f64 } else { s2.w_airl_place * gl[i] as f64 };
@@ -666,12 +673,17 @@ impl Rewards for Stage2Rewards {
 }
 
 fn stage2(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
-    let load_net = |ctx: &RunCtx, phase: Phase| -> anyhow::Result<_> {
+    let load_net = |ctx: &RunCtx, phase: Phase, weight: f64, key: &str| -> anyhow::Result<_> {
+        if weight == 0.0 {
+            return Ok(None);
+        }
         let name = format!("{}/reward-net.safetensors", phase.as_str());
-        let bytes = ctx.load(phase, &name)?;
-        Ok(pnp_common::nets::load_reward_net_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?)
+        let bytes = ctx.load(phase, &name).with_context(|| format!("`stage2.{key}` is {weight}, so stage 2 needs {name}; run {phase} first, or set `stage2.{key} = 0` to train on the environment's reward alone"))?;
+        Ok(Some(pnp_common::nets::load_reward_net_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?))
     };
-    let mut rewards = Stage2Rewards { pick: load_net(ctx, Phase::AirlPick)?, place: load_net(ctx, Phase::AirlPlace)? };
+    let s2 = &ctx.spec.stage2;
+    let (w_pick, w_place) = (s2.w_airl_pick, s2.w_airl_place);
+    let mut rewards = Stage2Rewards { pick: load_net(ctx, Phase::AirlPick, w_pick, "w_airl_pick")?, place: load_net(ctx, Phase::AirlPlace, w_place, "w_airl_place")? };
     let init = warm_start(ctx, Phase::Stage2)?;
     let total = ctx.spec.stage2.total_timesteps;
     match train_rounds(ctx, Training { phase: Phase::Stage2, total, start: Start::Home, init }, &mut rewards)? {
