@@ -8,7 +8,8 @@ cargo build --release --bin pnp
 if [ "$#" -gt 0 ]; then
   exec target/release/pnp "$@"
 fi
-# The whole training pipeline (demos, AIRL pick and place, stage 2, evaluation) with the default
-# run spec (assets/runs/small.toml) on an embedded single-host cluster: the discriminator, the
-# learner and one actor as processes, iceoryx2 between them. Runs and logs go to runs/.
-exec target/release/pnp train small --runs runs
+# The main job with the default run spec (assets/runs/default.toml): demonstrations, the clone,
+# a residual policy over the blind expert trained in stage 2 on worn pallets, and a 1000-episode
+# evaluation against the expert, on an embedded single-host cluster (the discriminator, the
+# learner and one actor as processes, iceoryx2 between them). Runs and logs go to runs/.
+exec target/release/pnp train default --runs runs

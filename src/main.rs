@@ -346,7 +346,7 @@ fn run(cli: Cli) -> Result<()> {
             let meta = first.expect("at least one dataset");
             let layout = meta.layout.clone();
             let env: WorkcellConfig = serde_json::from_value(meta.scenario_config.clone()).context("the demonstrations' workcell config")?;
-            let spec = pnp_common::runspec::default_run_spec();
+            let spec = pnp_common::runspec::small_run_spec();
             let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), layout.dim(), pnp_actor::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
             let bc = pnp_common::runspec::Bc { gradient_steps: steps, dagger_rounds, dagger_episodes, dagger_gradient_steps: dagger_steps, ..Default::default() };
             let t0 = std::time::Instant::now();

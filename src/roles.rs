@@ -126,8 +126,8 @@ pub enum CtlWhat {
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// A preset (`small`, `thesis`) or a run-spec file.
-    #[arg(default_value = "small")]
+    /// A preset (`default`, `small`, `thesis`) or a run-spec file.
+    #[arg(default_value = "default")]
     pub spec: String,
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,

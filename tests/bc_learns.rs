@@ -19,7 +19,7 @@ fn cloned_policy(layout: &str, episodes: u64, steps: usize) -> (pnp_learner::Ppo
         let ds = record(cfg.clone(), phase, episodes, seed, &noise, |_| {}).unwrap();
         data.add(&ds);
     }
-    let spec = pnp_common::runspec::default_run_spec();
+    let spec = pnp_common::runspec::small_run_spec();
     let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), data.obs_dim, 5, 7, 0, tch::Device::Cpu).unwrap();
     let stats = clone_policy(&mut ppo, &data, &BcConfig { gradient_steps: steps, ..Default::default() }, 7).unwrap();
     assert!(stats.validation_mse.iter().all(|m| m.is_finite()), "{stats:?}");
@@ -32,7 +32,7 @@ fn evaluate(ppo: &pnp_learner::Ppo, cfg: WorkcellConfig, episodes: u64) -> pnp_a
 
 #[test]
 fn bc_from_a_few_demonstrations_picks_most_smooth_episodes() {
-    // The main job's settings (assets/runs/small.toml): 150 + 150 demonstrations, 30,000 steps.
+    // The `small` spec's settings (assets/runs/small.toml): 150 + 150 demonstrations, 30,000 steps.
     let (ppo, cfg) = cloned_policy("sensing:scaled", 150, 30_000);
     let r = evaluate(&ppo, cfg, 20);
     assert!(r.pick >= 0.8, "bc picked {:.0}% of 20 smooth episodes: {r:?}", 100.0 * r.pick);

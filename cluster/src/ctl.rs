@@ -50,7 +50,7 @@ impl Ctl {
         ControlServiceClient::new(self.channel.clone())
     }
 
-    /// Starts a run from a spec: a preset name (`small`, `thesis`) or a `.toml` / `.json` file.
+    /// Starts a run from a spec: a preset name (`default`, `small`, `thesis`) or a `.toml` / `.json` file.
     pub fn start(&self, spec: &str) -> anyhow::Result<pb::Run> {
         // Presets are sent as JSON; a file goes as it is, so the server's validation speaks.
         let (text, format) = match spec {

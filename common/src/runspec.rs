@@ -3,7 +3,7 @@
 //! and every error naming the field path (`ppo.batch_size`).
 //!
 //! Every section has defaults (the thesis's values where it gives them), so a spec only needs a
-//! `name`. Two presets ship in `assets/runs/` and are compiled in: [`default_run_spec`] (`small`,
+//! `name`. Two presets ship in `assets/runs/` and are compiled in: [`small_run_spec`] (`small`,
 //! the README's main job, sized for a 2-core machine with one actor) and [`thesis_run_spec`]
 //! (the thesis's step counts). `docs/runs.md` is the reference of every field.
 //!
@@ -19,16 +19,24 @@ use serde::{Deserialize, Serialize};
 
 use crate::nets::Activation;
 
-/// The `small` preset (the README's main job), as shipped.
+/// The `default` preset (the README's main job), as shipped.
+pub const DEFAULT_TOML: &str = include_str!("../../assets/runs/default.toml");
+/// The `small` preset (the whole pipeline with AIRL at small scale, for tests), as shipped.
 pub const SMALL_TOML: &str = include_str!("../../assets/runs/small.toml");
 /// The `thesis` preset (the thesis's step counts), as shipped.
 pub const THESIS_TOML: &str = include_str!("../../assets/runs/thesis.toml");
 
 /// The names of the shipped presets, for `--spec NAME`.
-pub const PRESETS: [&str; 2] = ["small", "thesis"];
+pub const PRESETS: [&str; 3] = ["default", "small", "thesis"];
 
-/// The README's main job: the whole pipeline at small scale, one actor, 2 cores.
+/// The README's main job: a residual policy over the blind expert, trained in stage 2 on worn
+/// pallets, one actor, 2 cores, evaluated on 1000 episodes.
 pub fn default_run_spec() -> RunSpec {
+    RunSpec::from_toml_str(DEFAULT_TOML, "assets/runs/default.toml").expect("the shipped `default` run spec is valid")
+}
+
+/// The whole pipeline (demos, bc, AIRL pick and place, stage 2, eval) at small scale.
+pub fn small_run_spec() -> RunSpec {
     RunSpec::from_toml_str(SMALL_TOML, "assets/runs/small.toml").expect("the shipped `small` run spec is valid")
 }
 
@@ -568,13 +576,17 @@ pub struct Stage2 {
     /// The summed reward is clipped to `[-reward_clip, reward_clip]`; absent: no clip.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reward_clip: Option<f64>,
+    /// Paid (negative) on each step where a safety violation starts: a robot contact with
+    /// anything but the active pallet, or another pallet displaced. Eq. 3.9 prices only the
+    /// contact force, which a gently pushed stack barely shows. 0: the thesis's reward.
+    pub w_safety: f64,
 }
 
 impl Default for Stage2 {
     /// The original's weights (w_env = 1, w_airl = 0.05, sum clipped to +-500) and the thesis's
     /// 2.75e6 steps.
     fn default() -> Self {
-        Self { total_timesteps: 2_750_000, w_env: 1.0, w_airl_pick: 0.05, w_airl_place: 0.05, reward_clip: Some(500.0) }
+        Self { total_timesteps: 2_750_000, w_env: 1.0, w_airl_pick: 0.05, w_airl_place: 0.05, reward_clip: Some(500.0), w_safety: 0.0 }
     }
 }
 
@@ -726,7 +738,8 @@ impl RunSpec {
     /// A shipped preset by name (`small`, `thesis`), or a spec file.
     pub fn load(name_or_path: &str) -> Result<Self, SpecError> {
         match name_or_path {
-            "small" | "default" => Ok(default_run_spec()),
+            "default" => Ok(default_run_spec()),
+            "small" => Ok(small_run_spec()),
             "thesis" => Ok(thesis_run_spec()),
             path => Self::from_path(Path::new(path)),
         }
@@ -1030,6 +1043,9 @@ impl RunSpec {
             if s.w_env == 0.0 && s.w_airl_pick == 0.0 && s.w_airl_place == 0.0 {
                 return invalid("stage2.w_env", "`stage2.w_env`, `stage2.w_airl_pick` and `stage2.w_airl_place` are all 0: stage 2 would have no reward");
             }
+            if !(s.w_safety >= 0.0 && s.w_safety.is_finite()) {
+                return invalid("stage2.w_safety", format!("`stage2.w_safety` must be finite and >= 0, got {}", s.w_safety));
+            }
             if let Some(c) = s.reward_clip
                 && !positive(c)
             {
@@ -1093,7 +1109,11 @@ mod tests {
 
     #[test]
     fn presets_parse_and_validate() {
-        let small = default_run_spec();
+        let main = default_run_spec();
+        assert_eq!(main.name, "default");
+        assert_eq!(main.action_mode, ActionModeName::Residual);
+        assert_eq!(main.eval.episodes, 1000);
+        let small = small_run_spec();
         assert_eq!(small.name, "small");
         assert_eq!(small.phases, Phase::ALL.to_vec());
         assert_eq!(small.cluster.actors, 1);
@@ -1131,7 +1151,7 @@ mod tests {
 
     #[test]
     fn round_trips_through_toml_and_json() {
-        for spec in [default_run_spec(), thesis_run_spec()] {
+        for spec in [small_run_spec(), thesis_run_spec()] {
             let toml = spec.to_toml();
             assert_eq!(RunSpec::from_toml_str(&toml, "<toml>").unwrap(), spec, "{toml}");
             let json = spec.to_json();
@@ -1139,7 +1159,7 @@ mod tests {
             assert_eq!(RunSpec::from_str_auto(&json, "<auto>").unwrap(), spec);
         }
         // Optional fields and the linear schedule survive too.
-        let mut spec = default_run_spec();
+        let mut spec = small_run_spec();
         spec.ppo.learning_rate = LearningRate::Linear(LinearRate { start: 3e-4, end: 0.0 });
         spec.ppo.target_kl = Some(0.02);
         spec.cluster.mode = SyncMode::Async;
@@ -1228,11 +1248,11 @@ mod tests {
     fn files_by_extension() {
         let dir = tempfile::tempdir().unwrap();
         let t = dir.path().join("r.toml");
-        std::fs::write(&t, default_run_spec().to_toml()).unwrap();
-        assert_eq!(RunSpec::from_path(&t).unwrap(), default_run_spec());
+        std::fs::write(&t, small_run_spec().to_toml()).unwrap();
+        assert_eq!(RunSpec::from_path(&t).unwrap(), small_run_spec());
         let j = dir.path().join("r.json");
-        std::fs::write(&j, default_run_spec().to_json()).unwrap();
-        assert_eq!(RunSpec::load(j.to_str().unwrap()).unwrap(), default_run_spec());
+        std::fs::write(&j, small_run_spec().to_json()).unwrap();
+        assert_eq!(RunSpec::load(j.to_str().unwrap()).unwrap(), small_run_spec());
         let y = dir.path().join("r.yaml");
         std::fs::write(&y, "name: x").unwrap();
         assert!(matches!(RunSpec::from_path(&y), Err(SpecError::Format { .. })));
@@ -1258,7 +1278,7 @@ mod tests {
         }
         let err = spec_err("name = \"x\"\nphases = [\"demos\", \"bc\"]\n[bc]\nlog_std_init = [0.0]");
         assert_names(&err, &["bc.log_std_init"]);
-        assert_eq!(default_run_spec().layout_name(), "sensing:scaled");
+        assert_eq!(small_run_spec().layout_name(), "sensing:scaled");
         assert_eq!(thesis_run_spec().layout_name(), "thesis+target");
     }
 }

@@ -628,8 +628,8 @@ fn reward_kind(kind: AirlPhaseKind) -> NetKind {
 // ---------------------------------------------------------------------------------------------
 // stage 2
 
-/// r = w_env r_env + w_airl g_k, with the reward net of the stage the step is in. A net whose
-/// weight is 0 is not loaded (a run without AIRL trains on the environment's reward alone).
+/// r = w_env r_env + w_airl g_k - w_safety [a safety violation starts], with the reward net of the
+/// stage the step is in. A net whose weight is 0 is not loaded (a run without AIRL trains on the environment's reward alone).
 struct Stage2Rewards {
     pick: Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>,
     place: Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>,
@@ -655,7 +655,8 @@ impl Rewards for Stage2Rewards {
                 (0..t)
                     .map(|i| {
                         let airl = if c.stage[i] == 0 { s2.w_airl_pick * gp[i] as f64 } else { s2.w_airl_place * gl[i] as f64 };
-                        let r = s2.w_env * c.rewards[i] as f64 + airl;
+                        let violated = c.flags.get(i).is_some_and(|f| StepFlags(*f).has(StepFlags::SAFETY_VIOLATION));
+                        let r = s2.w_env * c.rewards[i] as f64 + airl - if violated { s2.w_safety } else { 0.0 };
                         let r = match s2.reward_clip {
                             Some(m) => r.clamp(-m, m),
                             None => r,

@@ -49,7 +49,7 @@ pub fn ppo_config(spec: &RunSpec) -> PpoConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pnp_common::runspec::{default_run_spec, thesis_run_spec};
+    use pnp_common::runspec::{small_run_spec, thesis_run_spec};
 
     #[test]
     fn thesis_spec_is_the_learners_thesis_config() {
@@ -58,7 +58,7 @@ mod tests {
 
     #[test]
     fn minibatch_and_envs_follow_the_cluster() {
-        let mut spec = default_run_spec();
+        let mut spec = small_run_spec();
         spec.cluster.actors = 2;
         spec.cluster.workcells_per_actor = 4;
         spec.ppo.n_steps = 256;
