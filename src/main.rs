@@ -9,6 +9,7 @@ use pnp_actor::eval::EvalReport;
 use pnp_common::dataset::DemoPhase;
 use std::path::PathBuf;
 
+mod report;
 mod roles;
 
 #[derive(Parser)]
@@ -113,6 +114,14 @@ enum Command {
         /// `absolute` or `delta` (as for `pnp eval`, whose default it shares).
         #[arg(long)]
         action_mode: Option<String>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A finished run as Markdown and pictures: the results table (thesis table 4.1's shape),
+    /// why episodes failed, the learning curves; from the run's own files, nothing re-run.
+    Report {
+        /// The run's folder (`runs/<run-id>`).
+        run: PathBuf,
         #[arg(long)]
         out: PathBuf,
     },
@@ -387,6 +396,11 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&v)?);
             } else {
                 println!("{}", serde_json::to_string_pretty(&v)?);
+            }
+        }
+        Command::Report { run, out } => {
+            for f in report::write_report(&run, &out)? {
+                println!("wrote {}", f.display());
             }
         }
         Command::Render { policy, scenario: s, seed, action_mode, out } => {

@@ -116,3 +116,18 @@ fn a_saved_policy_evaluates_reproducibly_and_refuses_another_layout() {
     assert!(!out.status.success());
     assert!(err.contains("thesis+target") && err.contains("sensing:scaled"), "{err}");
 }
+
+#[test]
+fn report_of_a_folder_that_is_not_a_finished_run_names_what_is_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = pnp(&["report", dir.path().to_str().unwrap(), "--out", dir.path().join("r").to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("spec.json"), "{err}");
+    // A run whose evaluation never finished: the error says so, and nothing is written.
+    std::fs::write(dir.path().join("spec.json"), "{\"name\": \"x\"}").unwrap();
+    let out = pnp(&["report", dir.path().to_str().unwrap(), "--out", dir.path().join("r").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("eval phase did not finish"), "{err}");
+    assert!(!dir.path().join("r").exists());
+}

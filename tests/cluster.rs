@@ -310,6 +310,16 @@ fn end_to_end(transport: &str) {
     assert_eq!(report["expert"]["episodes"], 3);
     let csv = std::fs::read_to_string(c.runs().join(&run_id).join("logs/scalars.csv")).unwrap();
     assert!(csv.contains("airl-pick/disc/disc_loss") && csv.contains("stage2/approx_kl"), "{csv}");
+    // `pnp report` renders the finished run: the results table holds every policy of the
+    // lineage and the expert, and the curves picture is a PNG.
+    let report_dir = c.dir.path().join("report");
+    let out = Command::new(env!("CARGO_BIN_EXE_pnp")).arg("report").arg(c.runs().join(&run_id)).arg("--out").arg(&report_dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
+    for want in ["| learned: bc |", "| learned: stage2 |", "| blind expert |", "## Why episodes failed", "curves.png"] {
+        assert!(md.contains(want), "`{want}` missing from report.md:\n{md}");
+    }
+    assert!(std::fs::read(report_dir.join("curves.png")).unwrap().starts_with(b"\x89PNG"));
     // The learner's Prometheus endpoint counted the six updates (2 per training phase).
     let metrics = http_get(c.metrics, "/metrics");
     assert!(metrics.lines().any(|l| l.starts_with("pnp_learner_updates_total{") && l.ends_with(" 6")), "{metrics}");

@@ -192,7 +192,8 @@ fn validate(trace: &RenderTrace) -> Result<(), RenderError> {
     Ok(())
 }
 
-fn register_embedded_font() -> Result<(), RenderError> {
+/// Registers the bundled DejaVu Sans as plotters' "sans-serif" (once; also for `pnp report`).
+pub fn register_embedded_font() -> Result<(), RenderError> {
     static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| register_font("sans-serif", FontStyle::Normal, FONT).is_ok());

@@ -1,0 +1,202 @@
+//! `pnp report RUN --out DIR`: a finished run as Markdown and pictures, from what the run
+//! wrote (`spec.json`, `eval/report.json`, `logs/scalars.csv`); nothing is re-run.
+//!
+//! - `report.md`: the results in the shape of thesis table 4.1 (each policy of the lineage, the
+//!   blind expert on the same episodes, the thesis's figures), why episodes failed, and the
+//!   learning curves' picture;
+//! - `curves.png`: per training phase, the success rate while sampling, the mean environment
+//!   reward and (AIRL phases) the discriminator's accuracy on expert and generated samples,
+//!   against environment steps.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use plotters::prelude::*;
+use serde_json::Value;
+
+/// The thesis's stage 2 (its table 4.1), for the reference row.
+const THESIS_STAGE2: (f64, f64, f64) = (0.758, 0.753, 0.677);
+/// The training phases in pipeline order, as they tag their scalars.
+const TRAINING_PHASES: [&str; 3] = ["airl-pick", "airl-place", "stage2"];
+
+/// Writes `report.md` and `curves.png` into `out` (created if missing); returns their paths.
+pub fn write_report(run: &Path, out: &Path) -> Result<Vec<PathBuf>> {
+    let read = |rel: &str| -> Result<String> { std::fs::read_to_string(run.join(rel)).with_context(|| format!("reading {}", run.join(rel).display())) };
+    let spec: Value = serde_json::from_str(&read("spec.json")?).context("spec.json is not JSON")?;
+    let eval: Value = serde_json::from_str(&read("eval/report.json").context("the run has no evaluation (its eval phase did not finish)")?).context("eval/report.json is not JSON")?;
+    let curves = parse_scalars(&read("logs/scalars.csv")?)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let png = out.join("curves.png");
+    draw_curves(&curves, &png)?;
+    let md = out.join("report.md");
+    let text = markdown(run, &spec, &eval, &curves)?;
+    pnp_common::atomic_file::write_atomic(&md, text.as_bytes()).with_context(|| format!("writing {}", md.display()))?;
+    Ok(vec![md, png])
+}
+
+/// `tag -> [(step, value)]`, from the run's `scalars.csv` (`wall_time_s,step,tag,value`).
+type Curves = BTreeMap<String, Vec<(f64, f64)>>;
+
+fn parse_scalars(text: &str) -> Result<Curves> {
+    let mut lines = text.lines();
+    match lines.next() {
+        Some("wall_time_s,step,tag,value") => {}
+        other => bail!("logs/scalars.csv: expected the header `wall_time_s,step,tag,value`, got {other:?}"),
+    }
+    let mut out = Curves::new();
+    for (i, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let [_, step, tag, value] = f[..] else { bail!("logs/scalars.csv line {}: expected 4 fields, got {}", i + 2, f.len()) };
+        let parse = |s: &str| s.parse::<f64>().with_context(|| format!("logs/scalars.csv line {}: `{s}` is not a number", i + 2));
+        out.entry(tag.to_string()).or_default().push((parse(step)?, parse(value)?));
+    }
+    Ok(out)
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.1}%", 100.0 * x)
+}
+
+fn ci(v: &Value, key: &str) -> String {
+    match v[key].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect::<Vec<_>>()) {
+        Some(a) if a.len() == 2 => format!(" [{:.1}, {:.1}]", 100.0 * a[0], 100.0 * a[1]),
+        _ => String::new(),
+    }
+}
+
+fn num(v: &Value, key: &str) -> Result<f64> {
+    v[key].as_f64().with_context(|| format!("eval/report.json: `{key}` missing or not a number in {v}"))
+}
+
+fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<String> {
+    let mut s = String::new();
+    let name = spec["name"].as_str().unwrap_or("?");
+    let _ = writeln!(s, "# Run {}: `{name}`\n", run.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default());
+    let _ = writeln!(
+        s,
+        "Phases {}; layout `{}`{}; action mode `{}`; seed base {}. Evaluation: `{}`, {} episodes per policy, the same seeds for every row, deterministic (the policy's mean).\n",
+        spec["phases"].as_array().map(|p| p.iter().filter_map(Value::as_str).collect::<Vec<_>>().join(", ")).unwrap_or_default(),
+        spec["observation_layout"].as_str().unwrap_or("?"),
+        if spec["observation_scaling"].as_bool() == Some(true) { ", scaled" } else { "" },
+        spec["action_mode"].as_str().unwrap_or("absolute"),
+        spec["seeds"]["base"],
+        spec["scenario"]["eval"].as_str().unwrap_or("?"),
+        eval["learned"]["episodes"],
+    );
+    // Thesis table 4.1's shape: success rates with intervals, time, safety.
+    let _ = writeln!(s, "## Results\n");
+    let _ = writeln!(s, "| policy | pick | place | seated | mean steps | safety violations / episode | grip failures / episode |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let mut rows: Vec<(String, &Value)> = Vec::new();
+    if let Some(lineage) = eval["lineage"].as_object() {
+        for phase in ["bc", "airl-pick", "airl-place", "stage2"] {
+            if let Some(r) = lineage.get(phase) {
+                rows.push((format!("learned: {phase}"), r));
+            }
+        }
+    }
+    if rows.is_empty() {
+        rows.push(("learned".into(), &eval["learned"]));
+    }
+    if !eval["expert"].is_null() {
+        rows.push(("blind expert".into(), &eval["expert"]));
+    }
+    for (label, r) in &rows {
+        let _ = writeln!(
+            s,
+            "| {label} | {}{} | {}{} | {}{} | {:.0} | {:.2} | {:.3} |",
+            pct(num(r, "pick")?),
+            ci(r, "pick_ci"),
+            pct(num(r, "place")?),
+            ci(r, "place_ci"),
+            pct(num(r, "seated")?),
+            ci(r, "seated_ci"),
+            num(r, "mean_steps")?,
+            num(r, "safety_violations_per_episode")?,
+            num(r, "grip_failures_per_episode")?,
+        );
+    }
+    let (tp, tl, ts) = THESIS_STAGE2;
+    let _ = writeln!(s, "| the thesis's stage 2 (table 4.1, its own cell) | {} | {} | {} | | | |\n", pct(tp), pct(tl), pct(ts));
+    // Why episodes failed, from the nested outcomes (a place needs a pick, a seat a place).
+    let _ = writeln!(s, "## Why episodes failed\n");
+    let _ = writeln!(s, "Shares of all episodes: not picked (missed or failed grip), picked but not placed (dropped, or released outside the place tolerance), placed but not seated (tilted, high, or off the seat).\n");
+    let _ = writeln!(s, "| policy | not picked | picked, not placed | placed, not seated |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for (label, r) in &rows {
+        let (p, l, t) = (num(r, "pick")?, num(r, "place")?, num(r, "seated")?);
+        let _ = writeln!(s, "| {label} | {} | {} | {} |", pct(1.0 - p), pct((p - l).max(0.0)), pct((l - t).max(0.0)));
+    }
+    let _ = writeln!(s, "\n## Learning curves\n");
+    let _ = writeln!(s, "![curves](curves.png)\n");
+    let _ = writeln!(s, "Per training phase, against environment steps: the success rate of the phase so far while sampling (cumulative), the mean environment reward per step of each rollout, and in the AIRL phases the discriminator's accuracy on expert and on generated samples (the thesis's healthy band is 0.3-0.8).\n");
+    for phase in TRAINING_PHASES {
+        if let Some(v) = curves.get(&format!("{phase}/success_rate")).and_then(|v| v.last()) {
+            let _ = write!(s, "- {phase}: {} updates, success while sampling {:.3} at the end", curves[&format!("{phase}/success_rate")].len(), v.1);
+            for (tag, what) in [("disc/disc_acc_expert", "disc_acc_expert"), ("disc/disc_acc_gen", "disc_acc_gen")] {
+                if let Some(d) = curves.get(&format!("{phase}/{tag}")).and_then(|v| v.last()) {
+                    let _ = write!(s, ", last {what} {:.2}", d.1);
+                }
+            }
+            let _ = writeln!(s);
+        }
+    }
+    Ok(s)
+}
+
+fn draw_curves(curves: &Curves, path: &Path) -> Result<()> {
+    pnp_actor::render::register_embedded_font().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let phases: Vec<&str> = TRAINING_PHASES.iter().copied().filter(|p| curves.contains_key(&format!("{p}/success_rate"))).collect();
+    if phases.is_empty() {
+        bail!("logs/scalars.csv has no training phase's scalars to draw");
+    }
+    let (w, h) = (520 * phases.len() as u32, 760);
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    let draw = || -> Result<(), Box<dyn std::error::Error>> {
+        root.fill(&WHITE)?;
+        let cols = root.split_evenly((1, phases.len()));
+        for (area, phase) in cols.iter().zip(&phases) {
+            let rows = area.split_evenly((3, 1));
+            let panels: [(&str, &[(&str, RGBColor)]); 3] = [
+                ("success while sampling", &[("success_rate", RGBColor(44, 160, 44))]),
+                ("mean env reward per step", &[("mean_env_reward", RGBColor(31, 119, 180))]),
+                ("discriminator accuracy", &[("disc/disc_acc_expert", RGBColor(214, 39, 40)), ("disc/disc_acc_gen", RGBColor(148, 103, 189))]),
+            ];
+            for (row, (title, series)) in rows.iter().zip(panels) {
+                let data: Vec<(&str, RGBColor, &Vec<(f64, f64)>)> =
+                    series.iter().filter_map(|(t, c)| curves.get(&format!("{phase}/{t}")).map(|v| (*t, *c, v))).collect();
+                let all = data.iter().flat_map(|(_, _, v)| v.iter());
+                let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+                for &(x, y) in all.filter(|(_, y)| y.is_finite()) {
+                    (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+                }
+                if data.is_empty() || x0 > x1 {
+                    row.titled(&format!("{phase}: {title} (none)"), ("sans-serif", 16))?;
+                    continue;
+                }
+                if title != "mean env reward per step" {
+                    (y0, y1) = (0.0, 1.0);
+                } else if y1 - y0 < 1e-9 {
+                    (y0, y1) = (y0 - 1.0, y1 + 1.0);
+                }
+                let mut chart = ChartBuilder::on(row)
+                    .caption(format!("{phase}: {title}"), ("sans-serif", 16))
+                    .margin(8)
+                    .x_label_area_size(28)
+                    .y_label_area_size(48)
+                    .build_cartesian_2d(x0..x1.max(x0 + 1.0), y0..y1)?;
+                chart.configure_mesh().x_desc("env steps").x_label_formatter(&|x| format!("{x:.0}")).label_style(("sans-serif", 11)).draw()?;
+                for (tag, colour, v) in data {
+                    let pts: Vec<(f64, f64)> = v.iter().copied().filter(|(_, y)| y.is_finite()).collect();
+                    chart.draw_series(LineSeries::new(pts, colour.stroke_width(2)))?.label(tag).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2)));
+                }
+                chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).label_font(("sans-serif", 11)).draw()?;
+            }
+        }
+        root.present()?;
+        Ok(())
+    };
+    draw().map_err(|e| anyhow::anyhow!("drawing {}: {e}", path.display()))
+}
