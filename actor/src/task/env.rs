@@ -88,10 +88,8 @@ struct Episode {
     recent_pallet: Vec<Vector3<f64>>,
     /// What the sensors of the `sensing` layout read this step (noise included).
     sensed: Sensed,
-    /// Residual mode: the base expert's command for the next step (target, phi, grip), and the
-    /// correction the policy applied to the last one (m).
+    /// Residual mode: the base expert's command for the next step (target, phi, grip).
     base_plan: (Vector3<f64>, f64, bool),
-    residual_shift: Vector3<f64>,
     done: bool,
 }
 
@@ -234,10 +232,20 @@ impl PnpEnv {
         self.sense(0.0, 0.0);
         if let Some(mut base) = self.base.take() {
             base.reset(self);
+            self.base = Some(base);
+            self.replan_base(Vector3::zeros());
+        }
+        Ok(())
+    }
+
+    /// Residual mode: advances the base expert on the cell's state, the policy's last
+    /// correction `shift` (m) counting as where its waypoint is reached.
+    fn replan_base(&mut self, shift: Vector3<f64>) {
+        if let Some(mut base) = self.base.take() {
+            base.reach_shift = shift;
             self.ep.base_plan = base.plan(self);
             self.base = Some(base);
         }
-        Ok(())
     }
 
     /// Residual mode: the base expert's command for the next step (target, phi, grip).
@@ -384,9 +392,7 @@ impl PnpEnv {
         let (n_phys, horizon) = (cfg.timing.physics_steps_per_env_step, cfg.timing.horizon_steps);
         let (task, reward_cfg) = (&cfg.task, &cfg.reward);
         let mode = cfg.task.episode_mode;
-        if self.base.is_some() {
-            self.ep.residual_shift = target - self.ep.base_plan.0;
-        }
+        let residual_shift = target - self.ep.base_plan.0;
         self.ep.target = target;
         self.ep.target_phi = phi;
         // After the episode has been decided (fixed-horizon mode), the robot still moves but the
@@ -465,11 +471,7 @@ impl PnpEnv {
         let terminated = mode == EpisodeMode::TerminateOnSuccess && decided;
         let truncated = !terminated && self.ep.info.episode_steps >= horizon;
         self.ep.done = terminated || truncated;
-        if let Some(mut base) = self.base.take() {
-            base.reach_shift = self.ep.residual_shift;
-            self.ep.base_plan = base.plan(self);
-            self.base = Some(base);
-        }
+        self.replan_base(residual_shift);
         self.observe(obs_out);
         Ok(StepOutcome { reward: r.total, terminated, truncated, info: self.ep.info })
     }

@@ -332,7 +332,7 @@ mod tests {
     use super::ExplorationNoise;
     use pnp_learner::rng::LearnerRng;
 
-    fn moments(rho: f32) -> (f64, f64, f64) {
+    fn moments(rho: f32) -> (f64, f64) {
         let mut rng = LearnerRng::seed_from_u64(3);
         let mut noise = ExplorationNoise::new(2, 1, rho);
         let (mut prev, mut n, mut s2, mut lag1) = (None::<f32>, 0.0, 0.0, 0.0);
@@ -349,13 +349,13 @@ mod tests {
             }
             prev = Some(e);
         }
-        (s2 / 40_000.0, lag1 / n, n)
+        (s2 / 40_000.0, lag1 / n)
     }
 
     #[test]
     fn the_noise_keeps_unit_variance_and_has_the_asked_correlation() {
         for rho in [0.0f32, 0.9] {
-            let (var, lag1, _) = moments(rho);
+            let (var, lag1) = moments(rho);
             assert!((var - 1.0).abs() < 0.05, "rho {rho}: variance {var}");
             assert!((lag1 - rho as f64).abs() < 0.05, "rho {rho}: lag-1 correlation {lag1}");
         }
