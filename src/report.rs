@@ -1,12 +1,20 @@
 //! `pnp report RUN --out DIR`: a finished run as Markdown and pictures, from what the run
-//! wrote (`spec.json`, `eval/report.json`, `logs/scalars.csv`); nothing is re-run.
+//! wrote (`spec.json`, `eval/report.json`, `logs/scalars.csv`, its nets); nothing is trained,
+//! and only the few episodes the trajectory picture shows are simulated again.
 //!
 //! - `report.md`: the results in the shape of thesis table 4.1 (each policy of the lineage, the
-//!   blind expert on the same episodes, the thesis's figures), why episodes failed, and the
-//!   learning curves' picture;
+//!   blind and the sensing expert on the same episodes, the thesis's figures), why episodes
+//!   failed, and the pictures;
 //! - `curves.png`: per training phase, the success rate while sampling, the mean environment
 //!   reward and (AIRL phases) the discriminator's accuracy on expert and generated samples,
-//!   against environment steps.
+//!   against environment steps;
+//! - `rewards.png`: the learned rewards over the workspace (thesis fig. 4.1), when the run
+//!   trained them;
+//! - `trajectories.png`: the learned policy's flange paths against the expert's on the first
+//!   evaluation episodes.
+
+mod heatmaps;
+mod trajectories;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -30,10 +38,85 @@ pub fn write_report(run: &Path, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let png = out.join("curves.png");
     draw_curves(&curves, &png)?;
+    let mut files = vec![png];
+    let mut text = markdown(run, &spec, &eval, &curves)?;
+    let typed = pnp_common::runspec::RunSpec::from_path(&run.join("spec.json")).context("spec.json")?;
+    let (cfg, layout) = eval_cell(&typed)?;
+    let seed = typed.seeds.of(pnp_common::runspec::Phase::Eval);
+    if let Some((png, captions)) = reward_heatmaps(run, &cfg, &layout, seed, out)? {
+        let _ = writeln!(text, "## Learned rewards\n\n![rewards](rewards.png)\n");
+        let _ = writeln!(text, "g (eq. 2.23) of each AIRL phase's reward net, which stage 2 weighs with `w_airl`, over the workspace (thesis fig. 4.1), with the inputs held fixed at a state of evaluation episode {seed}:\n");
+        for c in captions {
+            let _ = writeln!(text, "- {c}");
+        }
+        let _ = writeln!(text);
+        files.push(png);
+    }
+    if let Some((png, labels)) = policy_trajectories(run, &cfg, seed, out)? {
+        let _ = writeln!(text, "## Trajectories\n\n![trajectories](trajectories.png)\n");
+        let _ = writeln!(text, "The newest learned policy (solid) and the blind expert (dashed, same colour) on the first evaluation episodes:\n");
+        for l in labels {
+            let _ = writeln!(text, "- {l}");
+        }
+        let _ = writeln!(text);
+        files.push(png);
+    }
     let md = out.join("report.md");
-    let text = markdown(run, &spec, &eval, &curves)?;
     pnp_common::atomic_file::write_atomic(&md, text.as_bytes()).with_context(|| format!("writing {}", md.display()))?;
-    Ok(vec![md, png])
+    files.insert(0, md);
+    Ok(files)
+}
+
+/// The run's evaluation cell (its scenario, layout and action mode) and observation layout.
+fn eval_cell(spec: &pnp_common::runspec::RunSpec) -> Result<(pnp_actor::WorkcellConfig, pnp_common::ObsLayout)> {
+    let name = spec.layout_name();
+    let layout = pnp_actor::task::obs::layout(&name).with_context(|| format!("the run's layout `{name}`"))?;
+    let mut cfg = pnp_actor::WorkcellConfig::scenario(spec.scenario.of(pnp_common::runspec::Phase::Eval)).context("the run's evaluation scenario")?;
+    cfg.task.obs_layout = name;
+    cfg.motion.action_mode = spec.action_mode.into();
+    Ok((cfg, layout))
+}
+
+/// `rewards.png` from the run's AIRL reward nets, if it has any.
+fn reward_heatmaps(run: &Path, cfg: &pnp_actor::WorkcellConfig, layout: &pnp_common::ObsLayout, seed: u64, out: &Path) -> Result<Option<(PathBuf, Vec<String>)>> {
+    let pick = heatmaps::load_reward_net(run, "airl-pick", layout)?;
+    let place = heatmaps::load_reward_net(run, "airl-place", layout)?;
+    if pick.is_none() && place.is_none() {
+        return Ok(None);
+    }
+    let (start, holding) = heatmaps::reference_states(cfg, seed)?;
+    let mut panels = Vec::new();
+    if let Some(net) = pick {
+        panels.push(heatmaps::RewardPanel { title: "g_pick".into(), net, env: start });
+    }
+    if let Some(net) = place {
+        panels.push(heatmaps::RewardPanel { title: "g_place".into(), net, env: holding });
+    }
+    let png = out.join("rewards.png");
+    let captions = heatmaps::draw_heatmaps(&panels, layout, &png)?;
+    Ok(Some((png, captions)))
+}
+
+/// Episodes of the expert and of the newest learned policy drawn in `trajectories.png`.
+const TRAJECTORY_EPISODES: u64 = 3;
+
+/// `trajectories.png`: the newest policy of the run against the expert, on the first
+/// evaluation episodes.
+fn policy_trajectories(run: &Path, cfg: &pnp_actor::WorkcellConfig, seed: u64, out: &Path) -> Result<Option<(PathBuf, Vec<String>)>> {
+    let Some(policy) = ["stage2", "airl-place", "airl-pick", "bc"].iter().map(|p| run.join(p).join("policy.pt")).find(|p| p.is_file()) else { return Ok(None) };
+    let (net, layout) = crate::load_policy_file(&policy, None)?;
+    let d = layout.dim() as i64;
+    let who = policy.parent().and_then(|p| p.file_name()).map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let mut paths = Vec::new();
+    for s in seed..seed + TRAJECTORY_EPISODES {
+        let (trace, info) = pnp_actor::trace::trace_expert_episode(cfg.clone(), s)?;
+        paths.push(trajectories::Path3 { who: "expert".into(), seed: s, trace, info });
+        let (trace, info) = pnp_actor::trace::trace_episode(cfg.clone(), s, &who, |_, obs, _| crate::policy_mean(&net, obs, d))?;
+        paths.push(trajectories::Path3 { who: who.clone(), seed: s, trace, info });
+    }
+    let png = out.join("trajectories.png");
+    trajectories::draw_trajectories(&paths, &png)?;
+    Ok(Some((png, paths.iter().map(trajectories::Path3::label).collect())))
 }
 
 /// `tag -> [(step, value)]`, from the run's `scalars.csv` (`wall_time_s,step,tag,value`).
@@ -102,6 +185,9 @@ fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<S
     }
     if !eval["expert"].is_null() {
         rows.push(("blind expert".into(), &eval["expert"]));
+    }
+    if !eval["expert_sensing"].is_null() {
+        rows.push(("sensing expert".into(), &eval["expert_sensing"]));
     }
     for (label, r) in &rows {
         let _ = writeln!(

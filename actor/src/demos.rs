@@ -50,6 +50,32 @@ pub struct DemoNoise {
     pub via_offset_m: [f64; 3],
     /// Extra dwell after closing, uniform in [0, this] (the pick-to-place transition).
     pub transition_dwell_s: f64,
+    /// Residual mode only: the recorded grip correction is N(0, grip_sigma^2). The cell ignores
+    /// it (the grip is the expert's); it gives the recorded g the spread a policy's g has, so
+    /// that AIRL's -log pi does not tell demonstrations from rollouts by a dimension that does
+    /// nothing. 0: the recorded g is exactly 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub grip_sigma: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+impl DemoNoise {
+    /// These settings with those a run spec sets (`demos.noise`).
+    pub fn with(mut self, spec: &pnp_common::runspec::DemoNoiseSpec) -> Self {
+        if let Some(s) = spec.action_sigma {
+            self.action_sigma = s;
+        }
+        if let Some(f) = spec.near_fraction {
+            self.near_fraction = f;
+        }
+        if let Some(g) = spec.grip_sigma {
+            self.grip_sigma = g;
+        }
+        self
+    }
 }
 
 impl Default for DemoNoise {
@@ -64,6 +90,7 @@ impl Default for DemoNoise {
             grip_delay_steps: 3,
             via_offset_m: [0.015, 0.015, 0.01],
             transition_dwell_s: 0.8,
+            grip_sigma: 0.0,
         }
     }
 }
@@ -222,8 +249,10 @@ impl DemoRecorder {
                 let e: f64 = StandardNormal.sample(&mut rng);
                 *n = rho * *n + innovation * s * e;
             }
-            // The pick phase ends above the pick: from then on the expert holds still.
-            if phase == DemoPhase::Pick && !expert.state().in_pick_phase() || expert.state() == Waypoint::Done {
+            // The pick phase ends above the pick: from then on the expert holds still. In
+            // residual mode the base expert goes on and the demonstrator is its noise, on
+            // every step, as a policy's is.
+            if !residual && (phase == DemoPhase::Pick && !expert.state().in_pick_phase() || expert.state() == Waypoint::Done) {
                 a = *hold.get_or_insert(a);
             } else {
                 let (pick, place) = env.targets();
@@ -251,6 +280,10 @@ impl DemoRecorder {
                         grip_wait = 0;
                     }
                 }
+            }
+            if residual && noise.grip_sigma > 0.0 {
+                let e: f64 = StandardNormal.sample(&mut rng);
+                a[4] = (noise.grip_sigma * e).clamp(-1.0, 1.0) as f32;
             }
             acts[t * ACT_DIM..(t + 1) * ACT_DIM].copy_from_slice(&a);
             let out = env.step(&a, &mut obs[(t + 1) * d..(t + 2) * d])?;

@@ -39,6 +39,8 @@ pub enum EvalPolicy {
     Learned,
     /// The rule-based expert.
     Expert,
+    /// The expert that shifts its place by the sensed held offset (`ExpertConfig::sensing`).
+    SensingExpert,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -47,7 +49,14 @@ pub enum Work {
     /// Expert demonstrations with the noise of thesis 4.1.1: claim episode indices
     /// (`ClaimEpisodes`); episode i is seeded `seed + i` and sent as one chunk of exactly the
     /// horizon's steps, sequence = i.
-    Expert { demo_phase: crate::DemoPhase, seed: u64, episodes: u64 },
+    /// `noise`: the spec's settings of the demonstrator's noise (`demos.noise`).
+    Expert {
+        demo_phase: crate::DemoPhase,
+        seed: u64,
+        episodes: u64,
+        #[serde(default)]
+        noise: crate::runspec::DemoNoiseSpec,
+    },
     /// PPO rollouts: each of `workcells` cells runs `rollout_steps` steps per policy version and
     /// sends them as one chunk (workcell index k, sequence = the actor's round). Workcell k of
     /// actor a is seeded `seed + a * workcells + k`; episodes continue across rounds. `sync`:

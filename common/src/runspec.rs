@@ -359,11 +359,53 @@ pub struct Demos {
     pub pick_episodes: usize,
     /// Place episodes recorded.
     pub place_episodes: usize,
+    /// What of the demonstrator's noise this spec sets (`[demos.noise]`); the rest is thesis
+    /// 4.1.1's defaults (`pnp_actor::demos::DemoNoise`).
+    pub noise: DemoNoiseSpec,
 }
 
 impl Default for Demos {
     fn default() -> Self {
-        Self { pick_episodes: 100, place_episodes: 100 }
+        Self { pick_episodes: 100, place_episodes: 100, noise: DemoNoiseSpec::default() }
+    }
+}
+
+/// Settings of the demonstrator's noise; each one left out keeps its default.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DemoNoiseSpec {
+    /// Standard deviation of the action noise on x, y, z and phi (normalised units) away from
+    /// the grip and place points.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_sigma: Option<[f64; 4]>,
+    /// The share of `action_sigma` left at the grip and place points (1: no ramp).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub near_fraction: Option<f64>,
+    /// Residual mode: the standard deviation of the recorded grip correction, which the cell
+    /// ignores (the grip is the expert's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grip_sigma: Option<f64>,
+}
+
+impl DemoNoiseSpec {
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let bad = |x: f64| !(x.is_finite() && x >= 0.0);
+        if let Some(s) = self.action_sigma
+            && s.iter().any(|&x| bad(x))
+        {
+            return Err(("demos.noise.action_sigma", format!("`demos.noise.action_sigma` must be 4 finite values >= 0, got {s:?}")));
+        }
+        if let Some(f) = self.near_fraction
+            && !(0.0..=1.0).contains(&f)
+        {
+            return Err(("demos.noise.near_fraction", format!("`demos.noise.near_fraction` must be in [0, 1], got {f}")));
+        }
+        if let Some(g) = self.grip_sigma
+            && bad(g)
+        {
+            return Err(("demos.noise.grip_sigma", format!("`demos.noise.grip_sigma` must be finite and >= 0, got {g}")));
+        }
+        Ok(())
     }
 }
 
@@ -435,6 +477,9 @@ pub struct Airl {
     /// imitation's running input normalization (`RunningNorm`) in g and h, updated only while
     /// the discriminator trains. Off: the thesis's raw inputs.
     pub normalize_input: bool,
+    /// A learned constant in the discriminator's logit, set at the first update so that D
+    /// starts at one half (`AirlConfig::learn_offset`). Off: imitation's discriminator.
+    pub learn_offset: bool,
 }
 
 impl Default for Airl {
@@ -451,6 +496,7 @@ impl Default for Airl {
             potential_hidden: vec![32, 32],
             use_action: false,
             normalize_input: false,
+            learn_offset: false,
         }
     }
 }
@@ -598,12 +644,15 @@ pub struct Eval {
     pub episodes: usize,
     /// Also evaluate the rule-based expert on the same episodes.
     pub expert: bool,
+    /// Also evaluate the sensing expert (the rule that shifts its place by the sensed held
+    /// offset) on the same episodes: what learning adds over a rule that senses.
+    pub sensing_expert: bool,
 }
 
 impl Default for Eval {
     /// The thesis's 1000 episodes (a 95% interval of about +-3 points at 70%).
     fn default() -> Self {
-        Self { episodes: 1000, expert: true }
+        Self { episodes: 1000, expert: true, sensing_expert: false }
     }
 }
 
@@ -953,6 +1002,9 @@ impl RunSpec {
                 if n == 0 {
                     return invalid(&format!("demos.{key}"), format!("`demos.{key}` must be at least 1, got 0"));
                 }
+            }
+            if let Err((key, message)) = self.demos.noise.validate() {
+                return invalid(key, message);
             }
         }
         if self.runs(Phase::Bc) {

@@ -97,6 +97,14 @@ impl Airl {
             for (k, v) in p.optimizer.state_tensors() {
                 tensors.insert(format!("phase/{key}/optim/{k}"), v);
             }
+            if let Some(o) = &p.offset {
+                for (k, v) in o.vs.variables() {
+                    tensors.insert(format!("phase/{key}/offset/{k}"), v);
+                }
+                for (k, v) in o.optimizer.state_tensors() {
+                    tensors.insert(format!("phase/{key}/offset_optim/{k}"), v);
+                }
+            }
             let d = &p.replay.data;
             tensors.insert(format!("phase/{key}/replay/obs"), flat(&d.obs, d.len()));
             tensors.insert(format!("phase/{key}/replay/acts"), flat(&d.acts, d.len()));
@@ -180,6 +188,10 @@ impl Airl {
             let p = airl.phases.get_mut(key).expect("phase built from the same keys");
             copy_into_var_store(path, &sub("net"), &mut p.vs)?;
             p.optimizer.load_state_tensors(&sub("optim")).map_err(|e| anyhow::anyhow!("{}: phase `{key}`: {e}", path.display()))?;
+            if let Some(o) = &mut p.offset {
+                copy_into_var_store(path, &sub("offset"), &mut o.vs)?;
+                o.optimizer.load_state_tensors(&sub("offset_optim")).map_err(|e| anyhow::anyhow!("{}: phase `{key}` logit offset: {e}", path.display()))?;
+            }
             let r = sub("replay");
             let get = |k: &str| r.get(k).map(to_vec).with_context(|| format!("{}: phase `{key}` replay lacks `{k}`", path.display()));
             let mut replay = ReplayBuffer::new(ps.replay_capacity, p.expert.obs_dim, p.expert.act_dim);

@@ -35,5 +35,6 @@ pub fn reach_airl_config(gamma: f64) -> crate::AirlConfig {
         disc_learning_rate: 3e-3,
         reward_net: pnp_common::nets::RewardNetArch::shaped_state_only(4, 2, gamma),
         generator_reward: crate::GeneratorReward::F,
+        learn_offset: false,
     }
 }

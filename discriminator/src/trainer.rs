@@ -30,6 +30,16 @@ pub struct AirlConfig {
     pub disc_learning_rate: f64,
     pub reward_net: RewardNetArch,
     pub generator_reward: GeneratorReward,
+    /// A learned constant b in the discriminator's logit, f + b - log pi (eq. 2.21 with
+    /// exp(f + b) for exp(f)), set at the first update so that the batch's mean logit is zero.
+    /// Why: AIRL's f approximates log pi_E, which for a narrow continuous policy is a
+    /// log-density of several nats, while f starts near zero; until f has climbed there, -log pi
+    /// alone decides every label and the discriminator sits in a corner. b carries that constant
+    /// so f only has to learn what separates expert from generator. b is in neither the learned
+    /// reward g nor the generator's reward f (a constant per step would pay for long episodes).
+    /// Off (imitation's discriminator): false.
+    #[serde(default)]
+    pub learn_offset: bool,
 }
 
 impl AirlConfig {
@@ -42,6 +52,7 @@ impl AirlConfig {
             disc_learning_rate: 1e-3,
             reward_net,
             generator_reward: GeneratorReward::F,
+            learn_offset: false,
         }
     }
 
@@ -73,6 +84,29 @@ pub struct PhaseDiscriminator {
     pub expert_order: Vec<usize>,
     pub expert_cursor: usize,
     pub disc_steps: u64,
+    /// The logit offset b and its own Adam (with `learn_offset`), apart from the reward net so
+    /// that the net's file and optimizer are those of imitation's discriminator.
+    pub offset: Option<LogitOffset>,
+}
+
+/// The learned logit offset b of [`AirlConfig::learn_offset`].
+pub struct LogitOffset {
+    pub vs: nn::VarStore,
+    pub b: Tensor,
+    pub optimizer: Adam,
+}
+
+impl LogitOffset {
+    fn new(device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let b = vs.root().zeros("b", &[1]);
+        let optimizer = Adam::new(&vs, 0.9, 0.999, 1e-8);
+        Self { vs, b, optimizer }
+    }
+
+    pub fn value(&self) -> f64 {
+        self.b.double_value(&[0])
+    }
 }
 
 /// What one discriminator update saw and did.
@@ -120,9 +154,10 @@ impl Airl {
             // torch.optim.Adam defaults, as imitation's `disc_opt_cls`.
             let optimizer = Adam::new(&vs, 0.9, 0.999, 1e-8);
             let replay = ReplayBuffer::new(config.gen_replay_buffer_capacity, expert.obs_dim, expert.act_dim);
+            let offset = config.learn_offset.then(|| LogitOffset::new(device));
             phases.insert(
                 key,
-                PhaseDiscriminator { vs, reward_net, optimizer, replay, expert, expert_order: vec![], expert_cursor: 0, disc_steps: 0 },
+                PhaseDiscriminator { vs, reward_net, optimizer, replay, expert, expert_order: vec![], expert_cursor: 0, disc_steps: 0, offset },
             );
         }
         if phases.is_empty() {
@@ -209,10 +244,22 @@ impl Airl {
         let labels_t = Tensor::from_slice(&labels).to_device(device);
         let lp_t = Tensor::from_slice(&log_policy_act_prob).to_device(device);
         p.optimizer.zero_grad();
-        let logits = logits_expert_is_high(&mut p.reward_net, &obs_t, &acts_t, &next_obs_t, &dones_t, &lp_t, true);
+        let mut logits = logits_expert_is_high(&mut p.reward_net, &obs_t, &acts_t, &next_obs_t, &dones_t, &lp_t, true);
+        if let Some(o) = &mut p.offset {
+            if p.disc_steps == 0 {
+                // Start where the mean logit of the first batch is zero (D = 1/2 on average).
+                let mean = logits.detach().mean(tch::Kind::Float);
+                tch::no_grad(|| o.b.copy_(&(-mean).view([1])));
+            }
+            o.optimizer.zero_grad();
+            logits = logits + &o.b;
+        }
         let loss = disc_loss(&logits, &labels_t);
         loss.backward();
         p.optimizer.step(lr);
+        if let Some(o) = &mut p.offset {
+            o.optimizer.step(lr);
+        }
         p.disc_steps += 1;
         let stats = compute_train_stats(&logits, &labels_t, &loss);
         Ok(DiscUpdate { stats, logits_expert_is_high: logits.detach() })
@@ -232,6 +279,11 @@ impl Airl {
             GeneratorReward::LogitD => log_prob(&t.obs, &t.acts),
         };
         let p = self.phase_mut(phase)?;
+        // Fu et al.'s reward is the discriminator's logit, offset included; f alone has none.
+        let lp = match (&p.offset, mode) {
+            (Some(o), GeneratorReward::LogitD) => lp.iter().map(|&x| x - o.value() as f32).collect(),
+            _ => lp,
+        };
         let r = generator_reward(
             &mut p.reward_net,
             mode,

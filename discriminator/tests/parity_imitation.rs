@@ -85,6 +85,7 @@ fn airl_matches_imitation() {
             disc_learning_rate: 3e-3,
             reward_net: case.arch.clone(),
             generator_reward: GeneratorReward::F,
+            learn_offset: false,
         };
         let airl = Airl::new(cfg, vec![("pick".into(), expert.clone())], 20 + ci as u64, tch::Device::Cpu).unwrap();
         let c = case.name;

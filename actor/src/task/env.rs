@@ -295,6 +295,23 @@ impl PnpEnv {
         obs::write(&self.features, &self.signals(), out);
     }
 
+    /// The observation this state would give with the flange at `ee` (m) and commanded there:
+    /// the position and the distances and errors computed from it move, everything else
+    /// (stage, grip, forces, the held pallet) stays this step's. For pictures of a learned
+    /// reward over the workspace (thesis fig. 4.1).
+    pub fn observe_flange_at(&self, ee: [f64; 3], out: &mut [f32]) {
+        let mut s = self.signals();
+        let at = Vector3::from(ee);
+        if s.stage == 0 {
+            s.e_pick = (at - self.ep.pick_target).norm();
+        } else {
+            s.e_place = (at - self.ep.place_target).norm();
+        }
+        s.ee = ee;
+        s.command = ee;
+        obs::write(&self.features, &s, out);
+    }
+
     fn signals(&self) -> Signals {
         let ee = self.cell.flange_pose().translation.vector;
         let k = self.ep.info.stage;

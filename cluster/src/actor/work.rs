@@ -40,8 +40,8 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
     let cfg: WorkcellConfig = serde_json::from_value(ctx.asg.env_config.clone()).context("the assignment's workcell config")?;
     cfg.validate().context("the assignment's workcell config")?;
     let result = match &ctx.asg.work {
-        Work::Expert { demo_phase, seed, .. } => {
-            let mut rec = DemoRecorder::new(cfg, *demo_phase, DemoNoise::default())?;
+        Work::Expert { demo_phase, seed, noise, .. } => {
+            let mut rec = DemoRecorder::new(cfg, *demo_phase, DemoNoise::default().with(noise))?;
             episodes(ctx, end.as_mut(), |i| {
                 let ep = rec.record_episode(seed.wrapping_add(i))?;
                 let h = ep.acts.len() / ACT_DIM;
@@ -55,7 +55,7 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
         }
         Work::Eval { policy, seed, .. } => {
             let mut env = PnpEnv::new(cfg)?;
-            let mut expert = Expert::new(ExpertConfig::default());
+            let mut expert = Expert::new(ExpertConfig { sensing: *policy == EvalPolicy::SensingExpert, ..ExpertConfig::default() });
             let mut net: Option<Policy> = None;
             if *policy == EvalPolicy::Learned {
                 net = Some(wait_policy(ctx, end.as_mut(), 0)?.context("no policy weights before the assignment ended")?);

@@ -143,9 +143,10 @@ fn demos(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
         }
         let seed = seed.wrapping_add(offset);
         let n = n as u64;
-        ctx.actors.assign(ctx.assignment(Phase::Demos, &cfg, Work::Expert { demo_phase: dp, seed, episodes: n }), n);
+        let noise = ctx.spec.demos.noise.clone();
+        ctx.actors.assign(ctx.assignment(Phase::Demos, &cfg, Work::Expert { demo_phase: dp, seed, episodes: n, noise: noise.clone() }), n);
         let Some(chunks) = collect_episodes(ctx, n, &format!("demos {}", dp.as_str()))? else { return Ok(PhaseEnd::Stopped) };
-        let rec = DemoRecorder::new(cfg.clone(), dp, DemoNoise::default())?;
+        let rec = DemoRecorder::new(cfg.clone(), dp, DemoNoise::default().with(&noise))?;
         let mut data = DemoDataset::new(rec.meta(seed))?;
         let (d, horizon) = (ctx.layout.dim(), rec.horizon());
         let (mut succ, mut total) = (0, 0);
@@ -728,8 +729,15 @@ fn eval(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
         },
         false => None,
     };
+    let sensing = match ctx.spec.eval.sensing_expert {
+        true => match eval_episodes(ctx, &cfg, EvalPolicy::SensingExpert, seed, n, "expert-sensing")? {
+            Some(r) => Some(r),
+            None => return Ok(PhaseEnd::Stopped),
+        },
+        false => None,
+    };
     let by_phase: serde_json::Map<String, serde_json::Value> = learned.iter().map(|(p, r)| (p.as_str().to_string(), serde_json::to_value(r).expect("report"))).collect();
-    let report = serde_json::json!({ "learned": learned[0].1, "expert": expert, "lineage": by_phase });
+    let report = serde_json::json!({ "learned": learned[0].1, "expert": expert, "expert_sensing": sensing, "lineage": by_phase });
     ctx.store.save(ctx.run_id, Some(Phase::Eval), "eval/report.json", serde_json::to_string_pretty(&report)?.as_bytes())?;
     Ok(PhaseEnd::Completed(report))
 }

@@ -111,6 +111,7 @@ pub fn airl_config_from_spec(spec: &runspec::Airl, obs_dim: usize, act_dim: usiz
         disc_learning_rate: spec.disc_learning_rate,
         reward_net,
         generator_reward: GeneratorReward::F,
+        learn_offset: spec.learn_offset,
     };
     config.validate()?;
     Ok(config)
