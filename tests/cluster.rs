@@ -220,6 +220,7 @@ n_epochs = 2
 total_timesteps = 512
 [eval]
 episodes = 3
+sensing_expert = true
 "#;
 
 /// Demonstrations and a longer AIRL pick phase: long enough to be interrupted.
@@ -308,6 +309,7 @@ fn end_to_end(transport: &str) {
     }
     assert_eq!(report["learned"], report["lineage"]["stage2"]);
     assert_eq!(report["expert"]["episodes"], 3);
+    assert_eq!(report["expert_sensing"]["episodes"], 3);
     let csv = std::fs::read_to_string(c.runs().join(&run_id).join("logs/scalars.csv")).unwrap();
     assert!(csv.contains("airl-pick/disc/disc_loss") && csv.contains("stage2/approx_kl"), "{csv}");
     // `pnp report` renders the finished run: the results table holds every policy of the
@@ -316,10 +318,12 @@ fn end_to_end(transport: &str) {
     let out = Command::new(env!("CARGO_BIN_EXE_pnp")).arg("report").arg(c.runs().join(&run_id)).arg("--out").arg(&report_dir).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
-    for want in ["| learned: bc |", "| learned: stage2 |", "| blind expert |", "## Why episodes failed", "curves.png"] {
+    for want in ["| learned: bc |", "| learned: stage2 |", "| blind expert |", "| sensing expert |", "## Why episodes failed", "curves.png", "rewards.png", "g_pick", "g_place", "trajectories.png", "expert · seed"] {
         assert!(md.contains(want), "`{want}` missing from report.md:\n{md}");
     }
-    assert!(std::fs::read(report_dir.join("curves.png")).unwrap().starts_with(b"\x89PNG"));
+    for png in ["curves.png", "rewards.png", "trajectories.png"] {
+        assert!(std::fs::read(report_dir.join(png)).unwrap().starts_with(b"\x89PNG"), "{png}");
+    }
     // The learner's Prometheus endpoint counted the six updates (2 per training phase).
     let metrics = http_get(c.metrics, "/metrics");
     assert!(metrics.lines().any(|l| l.starts_with("pnp_learner_updates_total{") && l.ends_with(" 6")), "{metrics}");

@@ -626,13 +626,19 @@ pub struct Stage2 {
     /// anything but the active pallet, or another pallet displaced. Eq. 3.9 prices only the
     /// contact force, which a gently pushed stack barely shows. 0: the thesis's reward.
     pub w_safety: f64,
+    /// The reward-scale calibration: when set, `w_airl_pick` and `w_airl_place` are not used;
+    /// on stage 2's first rollout each term's per-step spread is measured, g_k is centred on its
+    /// mean there and weighted so that its spread is this share of that of w_env r_env. What was
+    /// measured and set is stored as `stage2/calibration.json`. Absent: the fixed weights.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub airl_share: Option<f64>,
 }
 
 impl Default for Stage2 {
     /// The original's weights (w_env = 1, w_airl = 0.05, sum clipped to +-500) and the thesis's
     /// 2.75e6 steps.
     fn default() -> Self {
-        Self { total_timesteps: 2_750_000, w_env: 1.0, w_airl_pick: 0.05, w_airl_place: 0.05, reward_clip: Some(500.0), w_safety: 0.0 }
+        Self { total_timesteps: 2_750_000, w_env: 1.0, w_airl_pick: 0.05, w_airl_place: 0.05, reward_clip: Some(500.0), w_safety: 0.0, airl_share: None }
     }
 }
 
@@ -1098,6 +1104,17 @@ impl RunSpec {
             if !(s.w_safety >= 0.0 && s.w_safety.is_finite()) {
                 return invalid("stage2.w_safety", format!("`stage2.w_safety` must be finite and >= 0, got {}", s.w_safety));
             }
+            if let Some(a) = s.airl_share {
+                if !positive(a) {
+                    return invalid("stage2.airl_share", format!("`stage2.airl_share` must be positive when set, got {a}"));
+                }
+                if s.w_env == 0.0 {
+                    return invalid("stage2.airl_share", "`stage2.airl_share` scales the AIRL term against the environment's, and `stage2.w_env` is 0");
+                }
+                if self.runs(Phase::Bc) && !self.runs(Phase::AirlPick) {
+                    return invalid("stage2.airl_share", "`stage2.airl_share` calibrates the AIRL reward nets, and this run has no AIRL phases");
+                }
+            }
             if let Some(c) = s.reward_clip
                 && !positive(c)
             {
@@ -1332,5 +1349,25 @@ mod tests {
         assert_names(&err, &["bc.log_std_init"]);
         assert_eq!(small_run_spec().layout_name(), "sensing:scaled");
         assert_eq!(thesis_run_spec().layout_name(), "thesis+target");
+    }
+
+    #[test]
+    fn demonstrator_noise_is_set_per_key_and_checked() {
+        let s = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\"]\n[demos.noise]\nnear_fraction = 1.0", "<test>").unwrap();
+        assert_eq!(s.demos.noise, DemoNoiseSpec { near_fraction: Some(1.0), ..Default::default() });
+        assert_eq!(RunSpec::from_toml_str(&s.to_toml(), "<round trip>").unwrap(), s);
+        for (bad, key) in [("near_fraction = 1.5", "demos.noise.near_fraction"), ("action_sigma = [0.1, -0.1, 0.1, 0.1]", "demos.noise.action_sigma"), ("grip_sigma = -1.0", "demos.noise.grip_sigma")] {
+            let err = spec_err(&format!("name = \"x\"\nphases = [\"demos\"]\n[demos.noise]\n{bad}"));
+            assert_names(&err, &[key]);
+        }
+        let err = spec_err("name = \"x\"\n[demos.noise]\njitter = 1.0");
+        assert!(err.to_string().contains("jitter"), "{err}");
+        // The main job's demonstrator draws its correction as the clone's initial policy does.
+        let main = default_run_spec();
+        let sigma = main.demos.noise.action_sigma.expect("set in default.toml");
+        for (s, l) in sigma.iter().zip(&main.bc.log_std_init) {
+            assert!((s.ln() - l).abs() < 1e-3, "{sigma:?} vs {:?}", main.bc.log_std_init);
+        }
+        assert!(main.airl.learn_offset && main.eval.sensing_expert);
     }
 }

@@ -52,12 +52,17 @@ fn airl_recovers_reach_reward_and_policy() {
 }
 
 fn small_setup(seed: u64) -> (Ppo, Airl, Collector<Reach>) {
+    small_setup_with(seed, false)
+}
+
+fn small_setup_with(seed: u64, learn_offset: bool) -> (Ppo, Airl, Collector<Reach>) {
     let cfg = PpoConfig { num_steps: 32, num_envs: 2, num_minibatches: 2, update_epochs: 2, ..ppo_config() };
     let ppo = Ppo::new(cfg.clone(), 4, 2, seed, 1000, tch::Device::Cpu).unwrap();
     let mut env = Reach::new(ReachConfig::default());
     let acfg = AirlConfig { demo_batch_size: 32, n_disc_updates_per_round: 3, gen_replay_buffer_capacity: 100, ..reach_airl_config(0.95) };
     let mut airl_cfg = acfg.clone();
     airl_cfg.reward_net.normalize_input = true;
+    airl_cfg.learn_offset = learn_offset;
     let airl = Airl::new(airl_cfg, vec![("reach".into(), reach_expert_demos(&mut env, 3, 5))], seed + 1, tch::Device::Cpu).unwrap();
     let col = Collector::new(vec![Reach::new(ReachConfig::default()); 2], seed + 2);
     (ppo, airl, col)
@@ -74,12 +79,23 @@ fn reward_weights(airl: &Airl) -> Vec<(String, Vec<f32>)> {
 /// buffer (capacity 100 < 4 x 64 transitions) wraps around on the way.
 #[test]
 fn airl_checkpoint_resumes_exactly() {
+    resumes_exactly(false);
+}
+
+/// The same with the learned logit offset, which the checkpoint carries with its Adam state.
+#[test]
+fn airl_checkpoint_resumes_exactly_with_the_logit_offset() {
+    let offset = resumes_exactly(true).expect("an offset");
+    assert!(offset.is_finite() && offset != 0.0, "offset {offset}");
+}
+
+fn resumes_exactly(learn_offset: bool) -> Option<f64> {
     tch::set_num_threads(1);
     let strip = |l: Vec<RoundLog>| l.into_iter().map(|r| (r.disc, r.mean_env_return, r.generator.policy_loss)).collect::<Vec<_>>();
-    let (mut p1, mut a1, mut c1) = small_setup(3);
+    let (mut p1, mut a1, mut c1) = small_setup_with(3, learn_offset);
     let full = strip(train_airl(&mut p1, &mut c1, &mut a1, "reach", 4, |_, _, _| {}).unwrap());
 
-    let (mut p2, mut a2, mut c2) = small_setup(3);
+    let (mut p2, mut a2, mut c2) = small_setup_with(3, learn_offset);
     let mut resumed = strip(train_airl(&mut p2, &mut c2, &mut a2, "reach", 2, |_, _, _| {}).unwrap());
     let dir = tempfile::tempdir().unwrap();
     p2.save_checkpoint(&dir.path().join("ppo"), &layout()).unwrap();
@@ -93,6 +109,45 @@ fn airl_checkpoint_resumes_exactly() {
     assert_eq!(reward_weights(&a1), reward_weights(&a3));
     assert_eq!(a1.phases["reach"].replay, a3.phases["reach"].replay);
     assert_eq!(a1.phases["reach"].disc_steps, 12);
+    let offset = |a: &Airl| a.phases["reach"].offset.as_ref().map(|o| o.value());
+    assert_eq!(offset(&a1), offset(&a3));
+    offset(&a1)
+}
+
+/// The learned logit offset starts where the first batch's mean logit is zero (D = 1/2), and it
+/// is in neither the generator's reward f nor the learned reward g.
+#[test]
+fn the_logit_offset_starts_at_one_half_and_stays_out_of_the_rewards() {
+    tch::set_num_threads(1);
+    let (_, mut plain, _) = small_setup_with(5, false);
+    let (_, mut offset, _) = small_setup_with(5, true);
+    let expert = plain.phases["reach"].expert.select(&(0..32).collect::<Vec<_>>());
+    // Generator transitions: the expert's states with other actions, and a policy density far
+    // from the expert's, as a narrow Gaussian policy gives (log pi of several nats).
+    let mut generator = expert.clone();
+    for a in generator.acts.iter_mut() {
+        *a = -*a * 0.5;
+    }
+    let lp = |_: &[f32], acts: &[f32]| vec![6.0f32; acts.len() / 2];
+    let f_before = plain.generator_rewards("reach", &generator, &lp).unwrap();
+    assert_eq!(f_before, offset.generator_rewards("reach", &generator, &lp).unwrap(), "same nets, same f");
+    let first = offset.train_disc_on("reach", &expert, &generator, &lp).unwrap();
+    let mean = first.logits_expert_is_high.mean(tch::Kind::Float).double_value(&[]);
+    assert!(mean.abs() < 1e-5, "mean logit of the first batch {mean}");
+    let corner = plain.train_disc_on("reach", &expert, &generator, &lp).unwrap();
+    // Without the offset, -log pi puts every sample on the generator's side.
+    assert_eq!(corner.stats.disc_acc_expert, 0.0, "{:?}", corner.stats);
+    assert_eq!(corner.stats.disc_acc_gen, 1.0, "{:?}", corner.stats);
+    // After the update b is far from 0 (it cancels log pi = 6), and the generator's reward is
+    // still f of the reward net alone.
+    let b = offset.phases["reach"].offset.as_ref().unwrap().value();
+    assert!(b > 5.0, "offset {b}");
+    let t = |v: &[f32], rows: usize| tch::Tensor::from_slice(v).view([rows as i64, -1]);
+    let n = generator.len();
+    let p = offset.phases.get_mut("reach").unwrap();
+    let f = p.reward_net.f(&t(&generator.obs, n), &t(&generator.acts, n), &t(&generator.next_obs, n), &tch::Tensor::from_slice(&generator.dones), false);
+    let f: Vec<f32> = Vec::try_from(f).unwrap();
+    assert_eq!(f, offset.generator_rewards("reach", &generator, &lp).unwrap());
 }
 
 #[test]

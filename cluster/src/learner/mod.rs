@@ -8,6 +8,7 @@ pub mod control;
 pub(crate) mod inbox;
 mod phases;
 mod progress;
+mod stage2_reward;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -36,6 +36,7 @@ use tch::{Device, Kind, Tensor};
 use super::actors::Actors;
 use super::inbox::Inbox;
 use super::progress::Progress;
+use super::stage2_reward::{calibrate, Calibration, Weights};
 
 
 pub enum PhaseEnd {
@@ -629,40 +630,50 @@ fn reward_kind(kind: AirlPhaseKind) -> NetKind {
 // ---------------------------------------------------------------------------------------------
 // stage 2
 
-/// r = w_env r_env + w_airl g_k - w_safety [a safety violation starts], with the reward net of the
-/// stage the step is in. A net whose weight is 0 is not loaded (a run without AIRL trains on the environment's reward alone).
+/// Labels stage 2's rollouts with eq. 3.6 (`stage2_reward`), the reward net of the stage each
+/// step is in. A net whose weight is 0 is not loaded (a run without AIRL trains on the
+/// environment's reward alone). With `stage2.airl_share` the weights come from the calibration
+/// on the first rollout, or from the run's `stage2/calibration.json` when stage 2 resumes.
 struct Stage2Rewards {
     pick: Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>,
     place: Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>,
+    calibration: Option<Calibration>,
 }
+
+const CALIBRATION: &str = "stage2/calibration.json";
 
 impl Rewards for Stage2Rewards {
     fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], _: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
         let s2 = &ctx.spec.stage2;
         let d = ctx.layout.dim();
+        let g = |n: &Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>, c: &RolloutChunk| -> Vec<f32> {
+            let t = c.rewards.len();
+            match n {
+                Some((_, n)) => {
+                    let obs = Tensor::from_slice(&c.obs).view([t as i64, d as i64]).to_kind(Kind::Float);
+                    let act = Tensor::from_slice(&c.actions).view([t as i64, ACT_DIM as i64]).clamp(-1.0, 1.0);
+                    tch::no_grad(|| Vec::<f32>::try_from(n.g(&obs, &act).flatten(0, -1)).expect("f32"))
+                }
+                None => vec![0.0; t],
+            }
+        };
+        let terms: Vec<(Vec<f32>, Vec<f32>)> = chunks.iter().map(|c| (g(&self.pick, c), g(&self.place, c))).collect();
+        if let (Some(share), None) = (s2.airl_share, &self.calibration) {
+            let steps = chunks.iter().zip(&terms).flat_map(|(c, (gp, gl))| (0..c.rewards.len()).map(move |i| (c.rewards[i], c.stage[i], gp[i], gl[i])));
+            let cal = calibrate(share, s2.w_env, steps);
+            tracing::info!(run = ctx.run_id, env_std = cal.env.std, w_airl_pick = cal.pick.weight, w_airl_place = cal.place.weight, g_pick_std = cal.pick.std, g_place_std = cal.place.std, "stage 2 reward calibrated");
+            ctx.store.save(ctx.run_id, Some(Phase::Stage2), CALIBRATION, serde_json::to_string_pretty(&cal)?.as_bytes())?;
+            self.calibration = Some(cal);
+        }
+        let w = Weights::new(s2, self.calibration.as_ref());
         Ok(chunks
             .iter()
-            .map(|c| {
-                let t = c.rewards.len();
-                let obs = Tensor::from_slice(&c.obs).view([t as i64, d as i64]).to_kind(Kind::Float);
-                let act = Tensor::from_slice(&c.actions).view([t as i64, ACT_DIM as i64]).clamp(-1.0, 1.0);
-                let g = |n: &Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>| -> Vec<f32> {
-                    match n {
-                        Some((_, n)) => tch::no_grad(|| Vec::<f32>::try_from(n.g(&obs, &act).flatten(0, -1)).expect("f32")),
-                        None => vec![0.0; t],
-                    }
-                };
-                let (gp, gl) = (g(&self.pick), g(&self.place));
-                (0..t)
+            .zip(&terms)
+            .map(|(c, (gp, gl))| {
+                (0..c.rewards.len())
                     .map(|i| {
-                        let airl = if c.stage[i] == 0 { s2.w_airl_pick * gp[i] as f64 } else { s2.w_airl_place * gl[i] as f64 };
                         let violated = c.flags.get(i).is_some_and(|f| StepFlags(*f).has(StepFlags::SAFETY_VIOLATION));
-                        let r = s2.w_env * c.rewards[i] as f64 + airl - if violated { s2.w_safety } else { 0.0 };
-                        let r = match s2.reward_clip {
-                            Some(m) => r.clamp(-m, m),
-                            None => r,
-                        };
-                        r as f32
+                        w.reward(c.rewards[i], c.stage[i], gp[i], gl[i], violated)
                     })
                     .collect()
             })
@@ -676,7 +687,7 @@ impl Rewards for Stage2Rewards {
 
 fn stage2(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
     let load_net = |ctx: &RunCtx, phase: Phase, weight: f64, key: &str| -> anyhow::Result<_> {
-        if weight == 0.0 {
+        if weight == 0.0 && ctx.spec.stage2.airl_share.is_none() {
             return Ok(None);
         }
         let name = format!("{}/reward-net.safetensors", phase.as_str());
@@ -685,11 +696,20 @@ fn stage2(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
     };
     let s2 = &ctx.spec.stage2;
     let (w_pick, w_place) = (s2.w_airl_pick, s2.w_airl_place);
-    let mut rewards = Stage2Rewards { pick: load_net(ctx, Phase::AirlPick, w_pick, "w_airl_pick")?, place: load_net(ctx, Phase::AirlPlace, w_place, "w_airl_place")? };
+    let calibration = match ctx.spec.stage2.airl_share.is_some() && ctx.has(CALIBRATION)? {
+        true => Some(serde_json::from_slice(&ctx.load(Phase::Stage2, CALIBRATION)?).with_context(|| format!("{CALIBRATION} of a resumed stage 2"))?),
+        false => None,
+    };
+    let mut rewards = Stage2Rewards { pick: load_net(ctx, Phase::AirlPick, w_pick, "w_airl_pick")?, place: load_net(ctx, Phase::AirlPlace, w_place, "w_airl_place")?, calibration };
     let init = warm_start(ctx, Phase::Stage2)?;
     let total = ctx.spec.stage2.total_timesteps;
     match train_rounds(ctx, Training { phase: Phase::Stage2, total, start: Start::Home, init }, &mut rewards)? {
-        Some((_, summary)) => Ok(PhaseEnd::Completed(summary)),
+        Some((_, mut summary)) => {
+            if let Some(c) = &rewards.calibration {
+                summary["calibration"] = serde_json::to_value(c)?;
+            }
+            Ok(PhaseEnd::Completed(summary))
+        }
         None => Ok(PhaseEnd::Stopped),
     }
 }
