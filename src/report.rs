@@ -229,6 +229,7 @@ fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<S
             let _ = writeln!(s);
         }
     }
+    let _ = writeln!(s);
     Ok(s)
 }
 

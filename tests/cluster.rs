@@ -210,6 +210,7 @@ place_episodes = 2
 gradient_steps = 200
 [airl]
 demo_batch_size = 64
+learn_offset = true
 total_timesteps_pick = 512
 total_timesteps_place = 512
 [ppo]
@@ -218,6 +219,7 @@ batch_size = 64
 n_epochs = 2
 [stage2]
 total_timesteps = 512
+airl_share = 0.1
 [eval]
 episodes = 3
 sensing_expert = true
@@ -295,8 +297,18 @@ fn end_to_end(transport: &str) {
     assert_eq!(phase(&r, "airl-pick").env_steps, 512);
     assert_eq!(phase(&r, "stage2").updates, 2);
     let names: Vec<String> = verify_artifacts(&c.runs(), &run_id).into_iter().map(|(n, _)| n).collect();
-    for want in ["demos/pick.safetensors", "demos/place.safetensors", "bc/policy.pt", "airl-pick/policy.pt", "airl-pick/reward-net.safetensors", "airl-place/reward-net.safetensors", "stage2/policy.pt", "eval/report.json"] {
+    for want in ["demos/pick.safetensors", "demos/place.safetensors", "bc/policy.pt", "airl-pick/policy.pt", "airl-pick/reward-net.safetensors", "airl-place/reward-net.safetensors", "stage2/policy.pt", "stage2/calibration.json", "eval/report.json"] {
         assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
+    }
+    // The calibration measured both terms and weighed g to a tenth of the env term's spread.
+    let cal: serde_json::Value = serde_json::from_slice(&std::fs::read(c.runs().join(&run_id).join("stage2/calibration.json")).unwrap()).unwrap();
+    assert_eq!(cal["airl_share"], 0.1);
+    assert_eq!(cal["env"]["steps"], 256, "{cal}");
+    for k in ["pick", "place"] {
+        let (w, std) = (cal[k]["weight"].as_f64().unwrap(), cal[k]["std"].as_f64().unwrap());
+        if cal[k]["steps"].as_u64().unwrap() > 0 && std > 1e-9 {
+            assert!((w * std - 0.1 * cal["env"]["std"].as_f64().unwrap()).abs() < 1e-9, "{cal}");
+        }
     }
     // The demonstrations are a valid dataset of the run's layout.
     let data = pnp_common::DemoDataset::read(&c.runs().join(&run_id).join("demos/pick.safetensors"), None).unwrap();

@@ -1351,6 +1351,21 @@ mod tests {
         assert_eq!(thesis_run_spec().layout_name(), "thesis+target");
     }
 
+    /// The experiment specs docs/results.md cites (assets/runs/experiments) stay valid.
+    #[test]
+    fn the_experiment_specs_parse() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/runs/experiments");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let path = e.unwrap().path();
+            if path.extension().is_some_and(|x| x == "toml") {
+                RunSpec::from_path(&path).unwrap_or_else(|err| panic!("{}: {err}", path.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 4, "{n} specs in {}", dir.display());
+    }
+
     #[test]
     fn demonstrator_noise_is_set_per_key_and_checked() {
         let s = RunSpec::from_toml_str("name = \"x\"\nphases = [\"demos\"]\n[demos.noise]\nnear_fraction = 1.0", "<test>").unwrap();

@@ -94,7 +94,7 @@ pub fn draw_trajectories(paths: &[Path3], path: &Path) -> Result<()> {
                 top.draw_series([Cross::new((at[0], at[1]), 5, BLACK.stroke_width(1))])?;
             }
         }
-        side.configure_series_labels().position(SeriesLabelPosition::LowerLeft).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 11)).draw()?;
+        side.configure_series_labels().position(SeriesLabelPosition::UpperRight).background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 11)).draw()?;
         root.present()?;
         Ok(())
     };

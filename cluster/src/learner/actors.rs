@@ -231,7 +231,7 @@ mod tests {
             layout: "thesis".into(),
             layout_hash: String::new(),
             env_config: serde_json::json!({}),
-            work: Work::Expert { demo_phase: DemoPhase::Pick, seed: 1, episodes },
+            work: Work::Expert { demo_phase: DemoPhase::Pick, seed: 1, episodes, noise: Default::default() },
         };
         actors.assign(a, episodes)
     }
