@@ -43,9 +43,10 @@ enum Command {
         /// file of another layout is refused, naming both.
         #[arg(long)]
         layout: Option<String>,
-        /// `absolute`, `delta` or `residual`: what the policy's actions mean. Default: for a policy inside a
-        /// run folder (`runs/<run>/<phase>/policy.pt`), the run spec's `action_mode`; otherwise
-        /// the scenario's (absolute in the presets).
+        /// `absolute`, `delta` or `residual`: what the policy's actions mean. Default: the mode
+        /// recorded in the policy file; for an older file inside a run folder
+        /// (`runs/<run>/<phase>/policy.pt`), the run spec's `action_mode`; otherwise the
+        /// scenario's (absolute in the presets).
         #[arg(long)]
         action_mode: Option<String>,
         /// `smooth`, `worn`, `harsh`, or a path to a scenario .toml.
@@ -221,15 +222,21 @@ fn policy_mean(net: &pnp_common::nets::LoadedActorCritic, obs: &[f32], d: i64) -
     })
 }
 
-/// The `action_mode` of the run a policy file belongs to (`<run>/<phase>/policy.pt` with the
-/// run's `spec.json` two levels up), if it is one.
-fn run_action_mode(policy: &std::path::Path) -> Result<Option<&'static str>> {
+/// The action mode a policy file was trained in, and where that was read: the file's own
+/// header, or for an older file inside a run folder (`<run>/<phase>/policy.pt`) the run's
+/// `spec.json` two levels up.
+fn stored_action_mode(policy: &std::path::Path) -> Result<Option<(String, String)>> {
+    let bytes = std::fs::read(policy).with_context(|| format!("reading the policy {}", policy.display()))?;
+    let (header, _) = pnp_common::nets::checkpoint::decode_net(policy, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
+    if let Some(mode) = header.action_mode {
+        return Ok(Some((mode, format!("the header of {}", policy.display()))));
+    }
     let Some(spec_path) = policy.parent().and_then(|p| p.parent()).map(|r| r.join("spec.json")) else { return Ok(None) };
     if !spec_path.is_file() {
         return Ok(None);
     }
     let spec = pnp_common::runspec::RunSpec::from_path(&spec_path).with_context(|| format!("the run spec of {}", policy.display()))?;
-    Ok(Some(spec.action_mode.as_str()))
+    Ok(Some((spec.action_mode.as_str().to_string(), format!("the run spec next to {}", policy.display()))))
 }
 
 fn set_action_mode(cfg: &mut WorkcellConfig, mode: Option<&str>) -> Result<()> {
@@ -292,11 +299,11 @@ fn run(cli: Cli) -> Result<()> {
                 "zero" => pnp_actor::eval::evaluate_policy(cfg, "zero", episodes, seed, |_| vec![0.0; pnp_actor::task::ACT_DIM], |done, _| bar.set_position(done))?,
                 file => {
                     let path = std::path::Path::new(file);
-                    if action_mode.is_none() {
-                        if let Some(mode) = run_action_mode(path)? {
-                            eprintln!("eval: action mode `{mode}` from the run spec next to {}", path.display());
-                            set_action_mode(&mut cfg, Some(mode))?;
-                        }
+                    if action_mode.is_none()
+                        && let Some((mode, from)) = stored_action_mode(path)?
+                    {
+                        eprintln!("eval: action mode `{mode}` from {from}");
+                        set_action_mode(&mut cfg, Some(&mode))?;
                     }
                     evaluate_policy_file(path, layout.as_deref(), cfg, episodes, seed, &bar)?
                 }
@@ -412,9 +419,9 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 let path = std::path::Path::new(&policy);
                 if action_mode.is_none()
-                    && let Some(mode) = run_action_mode(path)?
+                    && let Some((mode, _)) = stored_action_mode(path)?
                 {
-                    set_action_mode(&mut cfg, Some(mode))?;
+                    set_action_mode(&mut cfg, Some(&mode))?;
                 }
                 let (net, layout) = load_policy_file(path, None)?;
                 cfg.task.obs_layout = layout.name.clone();

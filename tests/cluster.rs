@@ -336,6 +336,14 @@ fn end_to_end(transport: &str) {
     for png in ["curves.png", "rewards.png", "trajectories.png"] {
         assert!(std::fs::read(report_dir.join(png)).unwrap().starts_with(b"\x89PNG"), "{png}");
     }
+    // A policy file taken out of its run still evaluates in the run's action mode (`delta`),
+    // which its header records.
+    let copy = c.dir.path().join("copied-policy.pt");
+    std::fs::copy(c.runs().join(&run_id).join("stage2/policy.pt"), &copy).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_pnp")).args(["eval", "--episodes", "1", "--json", "--policy"]).arg(&copy).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("action mode `delta` from the header of"), "{said}");
     // The learner's Prometheus endpoint counted the six updates (2 per training phase).
     let metrics = http_get(c.metrics, "/metrics");
     assert!(metrics.lines().any(|l| l.starts_with("pnp_learner_updates_total{") && l.ends_with(" 6")), "{metrics}");

@@ -82,6 +82,15 @@ impl Ppo {
         Ok(pnp_common::nets::encode_net(pnp_common::nets::NET_ACTOR_CRITIC, &self.arch, layout, &self.vs))
     }
 
+    /// A policy file (`<phase>/policy.pt`): [`Ppo::encode_nets`] with the action mode its
+    /// actions are meant in, so that `pnp eval` uses it wherever the file goes.
+    pub fn encode_policy_file(&self, layout: &ObsLayout, action_mode: &str) -> anyhow::Result<Vec<u8>> {
+        if layout.dim() != self.obs_dim() {
+            bail!("encoding nets: layout `{}` has {} features, the policy takes {}", layout.name, layout.dim(), self.obs_dim());
+        }
+        Ok(pnp_common::nets::checkpoint::encode_net_with(pnp_common::nets::NET_ACTOR_CRITIC, &self.arch, layout, &self.vs, Some(action_mode)))
+    }
+
     /// Replaces the policy and value weights with those of an actor-critic net file (a stage 1
     /// policy to start stage 2 from); the optimizer state and counters are kept. Refuses another
     /// layout or architecture.

@@ -123,6 +123,22 @@ fn checkpoint_refuses_another_layout_and_damage() {
     assert!(err.contains("checksum"), "{err}");
 }
 
+/// A policy file records the action mode it was trained in; the plain weight blob does not, and
+/// both load into the same policy.
+#[test]
+fn a_policy_file_records_its_action_mode() {
+    let cfg = PpoConfig { num_steps: 8, num_envs: 1, num_minibatches: 1, ..ppo_config() };
+    let ppo = Ppo::new(cfg.clone(), 4, 2, 1, 100, tch::Device::Cpu).unwrap();
+    let file = ppo.encode_policy_file(&reach_layout(), "residual").unwrap();
+    let blob = ppo.encode_nets(&reach_layout()).unwrap();
+    let header = |b: &[u8]| pnp_common::nets::checkpoint::decode_net(std::path::Path::new("policy.pt"), b, pnp_common::nets::NET_ACTOR_CRITIC).unwrap().0;
+    assert_eq!(header(&file).action_mode.as_deref(), Some("residual"));
+    assert_eq!(header(&blob).action_mode, None);
+    let mut other = Ppo::new(cfg, 4, 2, 2, 100, tch::Device::Cpu).unwrap();
+    other.load_nets_bytes(std::path::Path::new("policy.pt"), &file, &reach_layout()).unwrap();
+    assert_eq!(weights(&other), weights(&ppo));
+}
+
 /// With a target KL far below what one minibatch step produces, the update stops at the first
 /// minibatch whose approx_kl exceeds 1.5 * target_kl, without applying it: the first minibatch
 /// (ratio 1, KL 0) is applied, the second trips the limit.

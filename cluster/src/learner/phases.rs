@@ -226,7 +226,7 @@ fn bc(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
     ctx.progress.episodes("bc", 0, fits);
     let t0 = Instant::now();
     let report = crate::bc::clone_with_dagger(&mut ppo, data, &b, &env, seed, |r| ctx.progress.episodes("bc", r as u64 + 1, fits))?;
-    ctx.store.save(ctx.run_id, Some(Phase::Bc), "bc/policy.pt", &ppo.encode_nets(&ctx.layout)?)?;
+    ctx.store.save(ctx.run_id, Some(Phase::Bc), "bc/policy.pt", &ppo.encode_policy_file(&ctx.layout, ctx.spec.action_mode.as_str())?)?;
     let stats = &report.last_fit;
     let mut scalars: Vec<(String, f64)> = vec![("train_mse".into(), stats.train_mse)];
     for (i, (m, l)) in stats.validation_mse.iter().zip(&stats.log_std).enumerate() {
@@ -414,7 +414,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         }
     }
     save_checkpoint(ctx, phase, &ppo)?;
-    ctx.store.save(ctx.run_id, Some(phase), &format!("{}/policy.pt", phase.as_str()), &ppo.encode_nets(&ctx.layout)?)?;
+    ctx.store.save(ctx.run_id, Some(phase), &format!("{}/policy.pt", phase.as_str()), &ppo.encode_policy_file(&ctx.layout, ctx.spec.action_mode.as_str())?)?;
     let summary = serde_json::json!({
         "env_steps": ppo.counters.num_timesteps,
         "updates": ppo.counters.num_updates,

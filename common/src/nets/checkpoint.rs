@@ -130,6 +130,9 @@ pub struct NetHeader {
     pub layout_hash: String,
     pub layout_dim: usize,
     pub version: u32,
+    /// What a policy's actions mean (`absolute`, `delta`, `residual`), when the file says so:
+    /// a policy file taken out of its run still evaluates in its own action mode.
+    pub action_mode: Option<String>,
 }
 
 /// The tensors of a var store by name (`/`-joined paths as tch names them).
@@ -140,7 +143,15 @@ pub fn var_store_tensors(vs: &nn::VarStore) -> BTreeMap<String, Tensor> {
 /// A net file's bytes (what [`save_net`] writes): for sending weights as a versioned,
 /// checksummed blob instead of a file.
 pub fn encode_net(net: &str, arch: &impl serde::Serialize, layout: &ObsLayout, vs: &nn::VarStore) -> Vec<u8> {
+    encode_net_with(net, arch, layout, vs, None)
+}
+
+/// [`encode_net`] with the action mode a policy was trained in recorded in the header.
+pub fn encode_net_with(net: &str, arch: &impl serde::Serialize, layout: &ObsLayout, vs: &nn::VarStore, action_mode: Option<&str>) -> Vec<u8> {
     let mut meta = HashMap::new();
+    if let Some(m) = action_mode {
+        meta.insert("action_mode".into(), m.to_string());
+    }
     meta.insert("format".into(), FORMAT_TAG.into());
     meta.insert("version".into(), NET_FILE_VERSION.to_string());
     meta.insert("net".into(), net.into());
@@ -194,6 +205,7 @@ pub fn decode_net(path: &Path, bytes: &[u8], net: &str) -> Result<(NetHeader, BT
         layout_hash: get("layout_hash")?,
         layout_dim,
         version: NET_FILE_VERSION,
+        action_mode: meta.get("action_mode").cloned(),
     };
     Ok((header, tensors))
 }
