@@ -2,10 +2,19 @@
 //! actors as child processes of this binary (iceoryx2 between learner and actors, free
 //! loopback ports, a fresh token), starts the run through the control API, prints its progress
 //! until it ends, and stops the processes gracefully (SIGTERM).
+//!
+//! Interrupted (SIGTERM, as `timeout` and service managers send, or Ctrl-C), it stops in order:
+//! the run first, through the control API, so that it checkpoints and ends `stopped`, then the
+//! processes. The children run in their own process group, so a terminal's Ctrl-C reaches only
+//! this process, and each gets SIGTERM from the kernel if this process dies (PR_SET_PDEATHSIG),
+//! so that not even a `kill -9` of `pnp train` leaves them running.
 
 use std::net::{SocketAddr, TcpListener};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
@@ -74,14 +83,18 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
     let ns = format!("pnp-train-{}", std::process::id());
     let spawn = |name: &str, args: Vec<String>| -> anyhow::Result<(String, Child)> {
         let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
-        let child = Command::new(exe)
-            .args(&args)
-            .env("PNP_TOKEN", &token)
-            .stdin(Stdio::null())
-            .stdout(log.try_clone()?)
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("starting {name}"))?;
+        let mut cmd = Command::new(exe);
+        cmd.args(&args).env("PNP_TOKEN", &token).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).process_group(0);
+        // SAFETY: prctl is async-signal-safe; the closure allocates nothing.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
         Ok((name.to_string(), child))
     };
     let mut cluster = Cluster { children: Vec::new(), control_url: format!("http://127.0.0.1:{control}"), token: token.clone() };
@@ -156,6 +169,11 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
         t => bail!("unknown transport `{t}`: expected iceoryx2 or grpc"),
     };
     spec.validate().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    // Set on SIGTERM or SIGINT from here on: the run is then stopped in order.
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
+    }
     let exe = std::env::current_exe()?;
     let cluster = start_cluster(&exe, &opts.runs_dir, spec.cluster.actors, &opts.transport, &opts.log_format)?;
     let c = Ctl::connect(&cluster.control_url, Some(cluster.token.clone()))?;
@@ -165,10 +183,57 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     let _ = std::fs::remove_file(&spec_file);
     let run = run?;
     println!("run {} started ({} actor(s) over {}); logs in {}", run.run_id, spec.cluster.actors, opts.transport, opts.runs_dir.join("cluster-logs").display());
-    let last = c.watch(&run.run_id, |ev| println!("{}", ctl::describe(ev)))?;
-    println!("run {} {}; artifacts in {}", last.run_id, ctl::status_name(last.status), last.artifacts_dir);
+    let last = watch_until_done_or_interrupted(&c, &cluster, &run.run_id, &interrupted);
     drop(cluster);
+    let last = last?;
+    println!("run {} {}; artifacts in {}", last.run_id, ctl::status_name(last.status), last.artifacts_dir);
+    if interrupted.load(Ordering::SeqCst) {
+        let at = last.phases.iter().find(|p| ctl::status_name(p.status) != "completed").map_or("-", |p| p.name.as_str());
+        bail!(
+            "interrupted: run {} ended `{}` in phase {at} (its artifacts and checkpoints are under {}); every process of the cluster has stopped",
+            last.run_id,
+            ctl::status_name(last.status),
+            last.artifacts_dir
+        );
+    }
     Ok(last)
+}
+
+/// How long a stopped run may take to checkpoint and end before its processes are stopped anyway.
+const STOP_GRACE: Duration = Duration::from_secs(60);
+
+/// Prints the run's progress until it ends; on SIGTERM or SIGINT asks the learner to stop the
+/// run (it checkpoints and ends `stopped`) and waits for that, at most [`STOP_GRACE`].
+fn watch_until_done_or_interrupted(c: &Ctl, cluster: &Cluster, run_id: &str, interrupted: &AtomicBool) -> anyhow::Result<pb::Run> {
+    let (tx, rx) = mpsc::channel();
+    let (url, token, id) = (cluster.control_url.clone(), cluster.token.clone(), run_id.to_string());
+    std::thread::spawn(move || {
+        let r = Ctl::connect(&url, Some(token)).and_then(|w| w.watch(&id, |ev| println!("{}", ctl::describe(ev))));
+        let _ = tx.send(r);
+    });
+    let mut stop_asked: Option<Instant> = None;
+    loop {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(r) => return r,
+            Err(mpsc::RecvTimeoutError::Disconnected) => bail!("watching run {run_id}: the watcher ended without an answer"),
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+        }
+        match stop_asked {
+            None if interrupted.load(Ordering::SeqCst) => {
+                println!("interrupted: stopping run {run_id} (it saves a checkpoint and ends `stopped`), then the cluster's processes");
+                if let Err(e) = c.stop(run_id) {
+                    eprintln!("stopping run {run_id} through the control API: {e:#}; stopping the processes");
+                    return c.status(run_id);
+                }
+                stop_asked = Some(Instant::now());
+            }
+            Some(t) if t.elapsed() > STOP_GRACE => {
+                eprintln!("run {run_id} did not stop within {} s; stopping the processes", STOP_GRACE.as_secs());
+                return c.status(run_id);
+            }
+            _ => {}
+        }
+    }
 }
 
 /// The address a role binds by default, parsed.

@@ -1,0 +1,102 @@
+//! `pnp train` stopped the ordinary ways (SIGTERM, as `timeout` and service managers send it;
+//! SIGINT, as Ctrl-C sends it): the run is stopped through the control API first, so it ends
+//! `stopped` in the registry, then every process of the embedded cluster goes, within a bound,
+//! and the terminal says what happened. Real processes, a real registry.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+const LONG: &str = r#"
+name = "long"
+phases = ["demos", "airl-pick"]
+[demos]
+pick_episodes = 2
+place_episodes = 1
+[airl]
+demo_batch_size = 64
+total_timesteps_pick = 2_000_000
+[ppo]
+n_steps = 256
+batch_size = 64
+n_epochs = 2
+"#;
+
+/// Processes whose command line names `dir` (the embedded cluster's children all do).
+fn processes_naming(dir: &Path) -> Vec<String> {
+    let needle = dir.to_string_lossy().to_string();
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(&needle) {
+                found.push(cmd);
+            }
+        }
+    }
+    found
+}
+
+fn interrupt_mid_run(signal: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("long.toml");
+    std::fs::write(&spec, LONG).unwrap();
+    let runs = dir.path().join("runs");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pnp"))
+        .args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for the first PPO update of airl-pick, then interrupt.
+    let (tx, rx) = mpsc::channel();
+    let stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.contains("airl-pick: ") {
+                let _ = tx.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    rx.recv_timeout(Duration::from_secs(120)).expect("airl-pick started within 120 s");
+    let status = Command::new("kill").arg(format!("-{signal}")).arg(child.id().to_string()).status().unwrap();
+    assert!(status.success());
+    let t0 = Instant::now();
+    let exit = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        // The run's stop grace (60 s) plus the processes' (10 s each, in parallel), with margin.
+        assert!(t0.elapsed() < Duration::from_secs(90), "pnp train still running 90 s after SIG{signal}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stdout = reader.join().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!exit.success(), "an interrupted job exits non-zero: {exit:?}");
+    assert!(stdout.contains("interrupted: stopping run"), "{stdout}");
+    assert!(stderr.contains("ended `stopped` in phase airl-pick") && stderr.contains("every process of the cluster has stopped"), "{stderr}");
+    // The registry holds the run as stopped, not failed.
+    let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
+    let run = store.registry.runs_with_status(&[pnp_learner::registry::RunStatus::Stopped]).unwrap();
+    assert_eq!(run.len(), 1, "one stopped run: {stdout}\n{stderr}");
+    // No orphans: nothing of the cluster is left running.
+    let left = processes_naming(&runs);
+    assert!(left.is_empty(), "still running after SIG{signal}: {left:?}");
+}
+
+#[test]
+fn sigterm_stops_the_run_then_every_process() {
+    interrupt_mid_run("TERM");
+}
+
+#[test]
+fn sigint_stops_the_run_then_every_process() {
+    interrupt_mid_run("INT");
+}
