@@ -632,13 +632,17 @@ pub struct Stage2 {
     /// measured and set is stored as `stage2/calibration.json`. Absent: the fixed weights.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub airl_share: Option<f64>,
+    /// The policy stage 2 starts from: `bc`, `airl-pick` or `airl-place`. Absent: the newest of
+    /// the run's lineage (the thesis: stage 1's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_from: Option<Phase>,
 }
 
 impl Default for Stage2 {
     /// The original's weights (w_env = 1, w_airl = 0.05, sum clipped to +-500) and the thesis's
     /// 2.75e6 steps.
     fn default() -> Self {
-        Self { total_timesteps: 2_750_000, w_env: 1.0, w_airl_pick: 0.05, w_airl_place: 0.05, reward_clip: Some(500.0), w_safety: 0.0, airl_share: None }
+        Self { total_timesteps: 2_750_000, w_env: 1.0, w_airl_pick: 0.05, w_airl_place: 0.05, reward_clip: Some(500.0), w_safety: 0.0, airl_share: None, start_from: None }
     }
 }
 
@@ -1104,6 +1108,11 @@ impl RunSpec {
             if !(s.w_safety >= 0.0 && s.w_safety.is_finite()) {
                 return invalid("stage2.w_safety", format!("`stage2.w_safety` must be finite and >= 0, got {}", s.w_safety));
             }
+            if let Some(p) = s.start_from
+                && !matches!(p, Phase::Bc | Phase::AirlPick | Phase::AirlPlace)
+            {
+                return invalid("stage2.start_from", format!("`stage2.start_from` must be bc, airl-pick or airl-place, got {}", p.as_str()));
+            }
             if let Some(a) = s.airl_share {
                 if !positive(a) {
                     return invalid("stage2.airl_share", format!("`stage2.airl_share` must be positive when set, got {a}"));
@@ -1384,5 +1393,16 @@ mod tests {
             assert!((s.ln() - l).abs() < 1e-3, "{sigma:?} vs {:?}", main.bc.log_std_init);
         }
         assert!(main.airl.learn_offset && main.eval.sensing_expert);
+    }
+
+    #[test]
+    fn stage2_starts_from_a_policy_phase_only() {
+        let s = RunSpec::from_toml_str("name = \"x\"\n[stage2]\nstart_from = \"bc\"", "<test>").unwrap();
+        assert_eq!(s.stage2.start_from, Some(Phase::Bc));
+        for bad in ["demos", "eval"] {
+            let err = spec_err(&format!("name = \"x\"\n[stage2]\nstart_from = \"{bad}\""));
+            assert_names(&err, &["stage2.start_from"]);
+        }
+        assert!(spec_err("name = \"x\"\n[stage2]\nstart_from = \"clone\"").to_string().contains("start_from"));
     }
 }

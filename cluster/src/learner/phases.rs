@@ -276,7 +276,9 @@ struct WarmStart {
 /// phases from scratch, stage 2 from the airl-pick policy.
 fn warm_start(ctx: &RunCtx, phase: Phase) -> anyhow::Result<Option<WarmStart>> {
     let has_bc = ctx.source_of(Phase::Bc).is_ok();
+    let chosen = ctx.spec.stage2.start_from.filter(|_| phase == Phase::Stage2).map(|p| [p]);
     let candidates: &[Phase] = match (phase, has_bc) {
+        _ if chosen.is_some() => chosen.as_ref().expect("checked"),
         (Phase::AirlPick, true) => &[Phase::Bc],
         (Phase::AirlPlace, true) => &[Phase::AirlPick, Phase::Bc],
         (Phase::Stage2, true) => &[Phase::AirlPlace, Phase::AirlPick, Phase::Bc],
@@ -290,6 +292,9 @@ fn warm_start(ctx: &RunCtx, phase: Phase) -> anyhow::Result<Option<WarmStart>> {
         let name = format!("{}/policy.pt", p.as_str());
         let bytes = ctx.load(p, &name).with_context(|| format!("the policy {phase} starts from"))?;
         return Ok(Some(WarmStart { name, bytes, from_bc: has_bc }));
+    }
+    if let Some([p]) = chosen {
+        bail!("`stage2.start_from` is {}, and this run's lineage has no {} policy", p.as_str(), p.as_str());
     }
     if phase == Phase::Stage2 {
         bail!("stage2 needs a policy to start from (airl-pick's, or bc's), and this run's lineage has none");
