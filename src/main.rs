@@ -273,6 +273,9 @@ fn print_eval_table(r: &EvalReport) {
     }
     println!("safety violations per episode: {:.3}", r.safety_violations_per_episode);
     println!("grip failures per episode: {:.3}", r.grip_failures_per_episode);
+    if let Some(j) = r.mean_jerk_m_s3 {
+        println!("mean flange jerk: {j:.2} m/s^3");
+    }
     println!("{} env steps in {:.1} s ({:.0} steps/s)", r.env_steps, r.wall_s, r.env_steps as f64 / r.wall_s.max(1e-9));
 }
 

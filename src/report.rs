@@ -170,8 +170,8 @@ fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<S
     );
     // Thesis table 4.1's shape: success rates with intervals, time, safety.
     let _ = writeln!(s, "## Results\n");
-    let _ = writeln!(s, "| policy | pick | place | seated | mean steps | safety violations / episode | grip failures / episode |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "| policy | pick | place | seated | mean steps | safety violations / episode | grip failures / episode | mean flange jerk (m/s^3) |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     let mut rows: Vec<(String, &Value)> = Vec::new();
     if let Some(lineage) = eval["lineage"].as_object() {
         for phase in ["bc", "airl-pick", "airl-place", "stage2"] {
@@ -192,7 +192,7 @@ fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<S
     for (label, r) in &rows {
         let _ = writeln!(
             s,
-            "| {label} | {}{} | {}{} | {}{} | {:.0} | {:.2} | {:.3} |",
+            "| {label} | {}{} | {}{} | {}{} | {:.0} | {:.2} | {:.3} | {} |",
             pct(num(r, "pick")?),
             ci(r, "pick_ci"),
             pct(num(r, "place")?),
@@ -202,10 +202,12 @@ fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<S
             num(r, "mean_steps")?,
             num(r, "safety_violations_per_episode")?,
             num(r, "grip_failures_per_episode")?,
+            // Runs evaluated before the jerk was recorded have none.
+            r["mean_jerk_m_s3"].as_f64().map(|j| format!("{j:.1}")).unwrap_or_default(),
         );
     }
     let (tp, tl, ts) = THESIS_STAGE2;
-    let _ = writeln!(s, "| the thesis's stage 2 (table 4.1, its own cell) | {} | {} | {} | | | |\n", pct(tp), pct(tl), pct(ts));
+    let _ = writeln!(s, "| the thesis's stage 2 (table 4.1, its own cell) | {} | {} | {} | | | | |\n", pct(tp), pct(tl), pct(ts));
     // Why episodes failed, from the nested outcomes (a place needs a pick, a seat a place).
     let _ = writeln!(s, "## Why episodes failed\n");
     let _ = writeln!(s, "Shares of all episodes: not picked (missed or failed grip), picked but not placed (dropped, or released outside the place tolerance), placed but not seated (tilted, high, or off the seat).\n");

@@ -39,6 +39,10 @@ pub struct EvalReport {
     pub mean_steps_seated: Option<f64>,
     pub safety_violations_per_episode: f64,
     pub grip_failures_per_episode: f64,
+    /// Mean jerk of the flange path over every step of every episode (m/s^3,
+    /// `task::filter::jerk`): how smooth the arm moved. `None` where the episodes' paths were
+    /// not recorded.
+    pub mean_jerk_m_s3: Option<f64>,
     pub env_steps: u64,
     pub wall_s: f64,
 }
@@ -54,6 +58,8 @@ pub struct Tally {
     pub steps_seated: u64,
     pub safety: u64,
     pub grip_failures: u64,
+    pub jerk_sum_m_s3: f64,
+    pub jerk_terms: u64,
 }
 
 impl Tally {
@@ -69,6 +75,8 @@ impl Tally {
         }
         self.safety += info.safety_violations as u64;
         self.grip_failures += info.grip_failures as u64;
+        self.jerk_sum_m_s3 += info.jerk_sum_m_s3;
+        self.jerk_terms += info.jerk_terms as u64;
     }
 
     pub fn report(&self, policy: &str, scenario: &str, seed: u64, wall_s: f64) -> EvalReport {
@@ -89,6 +97,7 @@ impl Tally {
             mean_steps_seated: (self.seated > 0).then(|| self.steps_seated as f64 / self.seated as f64),
             safety_violations_per_episode: self.safety as f64 / n,
             grip_failures_per_episode: self.grip_failures as f64 / n,
+            mean_jerk_m_s3: (self.jerk_terms > 0).then(|| self.jerk_sum_m_s3 / self.jerk_terms as f64),
             env_steps: self.steps,
             wall_s,
         }

@@ -67,3 +67,36 @@ fn a_residual_bound_must_be_positive() {
     let err = cfg.validate().unwrap_err().to_string();
     assert!(err.contains("motion.residual_max"), "{err}");
 }
+
+/// With the action filter on, what the policy outputs before the grip holds (and the workcell
+/// ignores) must not leak into the correction afterwards through the filter's state: a policy
+/// that flails before the grip and one that outputs zero there run the same episode.
+#[test]
+fn with_the_filter_the_ignored_correction_does_not_leak() {
+    let run = |flail: bool| {
+        let mut cfg = residual("smooth");
+        cfg.motion.filter.enabled = true;
+        let mut env = PnpEnv::new(cfg).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut obs = vec![0f32; env.obs_dim()];
+        env.reset(4, ResetOptions::default()).unwrap();
+        let mut path = Vec::new();
+        while !env.done() {
+            let holding = env.cell().grip_state() == pnp_actor::cell::GripState::Holding;
+            let mut a = [0f32; ACT_DIM];
+            if !holding && flail {
+                for x in &mut a {
+                    *x = rng.random_range(-1.0..1.0);
+                }
+            } else if holding {
+                a[2] = -0.5;
+            }
+            let out = env.step(&a, &mut obs).unwrap();
+            path.push((out.info.placed, obs.clone()));
+        }
+        path
+    };
+    let (calm, flailing) = (run(false), run(true));
+    assert!(calm.iter().any(|(placed, _)| *placed), "the episode places");
+    assert_eq!(calm, flailing, "the ignored actions changed the episode");
+}

@@ -56,6 +56,11 @@ pub struct StepInfo {
     pub reward: RewardTerms,
     pub episode_steps: u32,
     pub active: u32,
+    /// Sum over the episode's steps of the flange's jerk magnitude (m/s^3, the third finite
+    /// difference of its control-step positions, `filter::jerk`) and the number of terms: how
+    /// smooth the arm moved, reported with and without the action filter (thesis ch. 3).
+    pub jerk_sum_m_s3: f64,
+    pub jerk_terms: u32,
 }
 
 /// One step's outcome (the observation is written into the caller's buffer).
@@ -79,6 +84,10 @@ struct Episode {
     /// the place target), which the held-offset sensor reads against.
     held_nominal: Vector3<f64>,
     prev_ee: Vector3<f64>,
+    /// The flange's last three control-step positions, oldest first (for the jerk).
+    ee_path: [Vector3<f64>; 3],
+    /// How many of `ee_path` are filled (the episode's first steps have no third difference).
+    ee_path_len: u8,
     target: Vector3<f64>,
     target_phi: f64,
     release_time_s: Option<f64>,
@@ -125,7 +134,7 @@ impl PnpEnv {
         let features = obs::features(&cfg.task.obs_layout).expect("validated layout");
         let layout = obs::layout(&cfg.task.obs_layout).expect("validated layout");
         let cell = Workcell::new(cfg.clone())?;
-        let control_dt_s = cfg.timing.physics_steps_per_env_step as f64 * cfg.timing.physics_dt_s();
+        let control_dt_s = cfg.timing.env_dt_s();
         let filter = ActionFilter::new(cfg.motion.filter.clone(), control_dt_s);
         let base = (cfg.motion.action_mode == ActionMode::Residual).then(|| Box::new(crate::expert::Expert::new(Default::default())));
         let mut env =
@@ -220,6 +229,8 @@ impl PnpEnv {
             held_e_place: (pick_target - place_target).norm(),
             held_nominal: layout::place_seat(&cfg.layout, active) - place_target,
             prev_ee: ee,
+            ee_path: [ee; 3],
+            ee_path_len: 1,
             target: ee,
             target_phi: 0.0,
             displaced: vec![false; n as usize],
@@ -348,7 +359,7 @@ impl PnpEnv {
         }
         let m = &self.cfg.motion;
         let mut out = [0.0; 4];
-        let ignored = m.action_mode == ActionMode::Residual && m.residual_while_holding && self.cell.grip_state() != GripState::Holding;
+        let ignored = self.correction_ignored();
         for i in 0..4 {
             let a = if ignored { 0.0 } else { (action[i] as f64).clamp(-1.0, 1.0) };
             out[i] = match m.action_mode {
@@ -369,6 +380,25 @@ impl PnpEnv {
             _ => action[4] > 0.0,
         };
         Ok((Vector3::new(out[0], out[1], out[2]), out[3], close))
+    }
+
+    /// Residual mode with `residual_while_holding`: the policy's correction counts only once the
+    /// grip holds the pallet.
+    fn correction_ignored(&self) -> bool {
+        let m = &self.cfg.motion;
+        m.action_mode == ActionMode::Residual && m.residual_while_holding && self.cell.grip_state() != GripState::Holding
+    }
+
+    /// The normalised x and y that command the flange's own position in this action mode (the
+    /// action filter's hold in a grasp phase).
+    fn action_xy_at_flange(&self) -> [f64; 2] {
+        let ee = self.cell.flange_pose().translation.vector;
+        let m = &self.cfg.motion;
+        std::array::from_fn(|i| match m.action_mode {
+            ActionMode::Absolute => 2.0 * (ee[i] - m.workspace_min[i]) / (m.workspace_max[i] - m.workspace_min[i]) - 1.0,
+            ActionMode::Delta => (ee[i] - self.ep.target[i]) / m.delta_max[i],
+            ActionMode::Residual => (ee[i] - self.ep.base_plan.0[i]) / m.residual_max[i],
+        })
     }
 
     /// The normalised action that commands `target`, `phi` and the grip (eq. 3.5), for the
@@ -400,7 +430,13 @@ impl PnpEnv {
         // The action filter sees only well-formed actions; `denormalize` reports the others.
         let (target, phi, close) = match <&[f32; ACT_DIM]>::try_from(action) {
             Ok(a) if a.iter().all(|v| v.is_finite()) => {
-                let filtered = self.filter.apply(a, self.cell.grip_state() == GripState::Holding);
+                let mut a = *a;
+                if self.correction_ignored() {
+                    // The filter's state is the correction applied, which is none yet.
+                    a[..4].fill(0.0);
+                }
+                let hold_xy = matches!(self.cell.grip_state(), GripState::Closing { .. } | GripState::Opening).then(|| self.action_xy_at_flange());
+                let filtered = self.filter.apply(&a, hold_xy);
                 self.denormalize(&filtered)?
             }
             _ => self.denormalize(action)?,
@@ -480,6 +516,7 @@ impl PnpEnv {
         let r = reward::env_reward(reward_cfg, self.ep.info.stage, &self.ep.prev_ee, &ee, &setpoint, contacts.forbidden_force_n, placed_now, seated_now);
         self.ep.info.reward = r;
         self.ep.prev_ee = ee;
+        self.track_jerk(ee);
         self.ep.recent_pallet.rotate_left(1);
         *self.ep.recent_pallet.last_mut().expect("window of at least one") = pallet_now;
 
@@ -491,6 +528,22 @@ impl PnpEnv {
         self.replan_base(residual_shift);
         self.observe(obs_out);
         Ok(StepOutcome { reward: r.total, terminated, truncated, info: self.ep.info })
+    }
+
+    /// Adds this step's flange position to the episode's jerk (once three earlier ones exist).
+    fn track_jerk(&mut self, ee: Vector3<f64>) {
+        let ep = &mut self.ep;
+        if ep.ee_path_len == 3 {
+            let dt = self.cfg.timing.env_dt_s();
+            let p = |v: &Vector3<f64>| [v.x, v.y, v.z];
+            ep.info.jerk_sum_m_s3 += super::filter::jerk(&[p(&ep.ee_path[0]), p(&ep.ee_path[1]), p(&ep.ee_path[2]), p(&ee)], dt);
+            ep.info.jerk_terms += 1;
+            ep.ee_path.rotate_left(1);
+            ep.ee_path[2] = ee;
+        } else {
+            ep.ee_path[ep.ee_path_len as usize] = ee;
+            ep.ee_path_len += 1;
+        }
     }
 
     /// The setpoint the progress reward measures against: the pick target while approaching;

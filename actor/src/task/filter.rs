@@ -9,7 +9,10 @@
 //! 2. a deadband: a change of the command smaller than the deadband is ignored;
 //! 3. a slew limit: the command moves at most `slew_max` per step;
 //! 4. a clip to the workspace [-1, 1];
-//! 5. while gripping, x and y are frozen (the pallet is not dragged sideways in the nest).
+//! 5. in the grasp phases (the fingers closing on a pallet or opening from it), the commanded x
+//!    and y hold at the flange's own position, and the filter's state is set to that command,
+//!    so that it does not wind up while frozen nor jump when released (thesis ch. 3: "freeze xy
+//!    mode ... for grasping phases"). The caller gives that command in the action's units.
 //!
 //! The grip command g passes through unchanged: its timing is the policy's decision.
 
@@ -31,7 +34,7 @@ pub struct ActionFilterConfig {
     pub d_cutoff_hz: f64,
     /// Bounds the command's step-to-step jump, hence the controller's demanded acceleration.
     pub slew_max: [f64; 4],
-    /// Keeps the held pallet from being dragged sideways while the gripper is closed on it.
+    /// Keeps a pallet from being dragged sideways while the fingers close on it or open from it.
     pub freeze_xy_while_gripping: bool,
 }
 
@@ -98,8 +101,9 @@ impl ActionFilter {
         self.last
     }
 
-    /// Filters one raw action [x, y, z, phi, g]; `gripping` is true while a pallet is held.
-    pub fn apply(&mut self, raw: &[f32; 5], gripping: bool) -> [f32; 5] {
+    /// Filters one raw action [x, y, z, phi, g]. `hold_xy` is given in a grasp phase: the x and y
+    /// (normalised, as the action) that keep the command at the flange's position.
+    pub fn apply(&mut self, raw: &[f32; 5], hold_xy: Option<[f64; 2]>) -> [f32; 5] {
         let clip = |v: f64| v.clamp(-1.0, 1.0);
         if !self.cfg.enabled {
             // Disabled: the clipped raw action, no state (the env clips the same way anyway).
@@ -134,11 +138,15 @@ impl ActionFilter {
                 y = y_prev + (y - y_prev).clamp(-c.slew_max[i], c.slew_max[i]);
                 // (d) Workspace clip.
                 y = clip(y);
-                // (e) While gripping, x and y hold still (thesis ch. 3 (action filter)).
-                if c.freeze_xy_while_gripping && gripping && i < 2 {
-                    y = y_prev;
-                }
                 self.y_prev[i] = y;
+            }
+        }
+        // (e) In a grasp phase x and y hold at the flange (thesis ch. 3 (action filter)); the
+        // state follows, so the filter resumes from there.
+        if let Some(h) = hold_xy.filter(|_| self.cfg.freeze_xy_while_gripping) {
+            for i in 0..2 {
+                let y = clip(h[i]);
+                (self.x_prev[i], self.dx_prev[i], self.y_prev[i]) = (y, 0.0, y);
             }
         }
         for i in 0..N {
@@ -190,12 +198,12 @@ mod tests {
     fn first_call_passes_clipped_raw() {
         let mut f = ActionFilter::new(enabled(), DT);
         assert_eq!(f.last_filtered(), None);
-        let out = f.apply(&[0.3, -2.0, 1.5, -0.4, 0.7], false);
+        let out = f.apply(&[0.3, -2.0, 1.5, -0.4, 0.7], None);
         assert_eq!(out, [0.3, -1.0, 1.0, -0.4, 0.7]);
         assert_eq!(f.last_filtered(), Some(out));
         f.reset();
         assert_eq!(f.last_filtered(), None);
-        assert_eq!(f.apply(&[-0.5, 0.5, 0.0, 0.1, -1.0], false), [-0.5, 0.5, 0.0, 0.1, -1.0]);
+        assert_eq!(f.apply(&[-0.5, 0.5, 0.0, 0.1, -1.0], None), [-0.5, 0.5, 0.0, 0.1, -1.0]);
     }
 
     #[test]
@@ -203,15 +211,15 @@ mod tests {
         // A large deadband and a fast filter, so that x_hat follows the input closely.
         let cfg = ActionFilterConfig { deadband: [0.05; 4], min_cutoff_hz: 50.0, ..enabled() };
         let mut f = ActionFilter::new(cfg, DT);
-        let first = f.apply(&[0.1, 0.2, 0.3, 0.4, 0.0], false);
+        let first = f.apply(&[0.1, 0.2, 0.3, 0.4, 0.0], None);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for _ in 0..200 {
             let a: [f32; 5] = std::array::from_fn(|i| first[i] + rng.random_range(-0.02f32..0.02));
-            let out = f.apply(&a, false);
+            let out = f.apply(&a, None);
             assert_eq!(out[..4], first[..4], "a change within the deadband moved the command");
         }
         // A change larger than the deadband does move it.
-        let out = f.apply(&[0.5, 0.2, 0.3, 0.4, 0.0], false);
+        let out = f.apply(&[0.5, 0.2, 0.3, 0.4, 0.0], None);
         assert!(out[0] > first[0] + 0.05, "{out:?}");
     }
 
@@ -221,7 +229,7 @@ mod tests {
         let slew = cfg.slew_max;
         let mut f = ActionFilter::new(cfg, DT);
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let mut prev = f.apply(&[0.0; 5], false);
+        let mut prev = f.apply(&[0.0; 5], None);
         let mut saturated = [false; 4];
         for t in 0..2000 {
             // Random samples, with full-range steps every 50 steps.
@@ -231,7 +239,7 @@ mod tests {
             } else {
                 std::array::from_fn(|_| rng.random_range(-1.2f32..1.2))
             };
-            let out = f.apply(&a, false);
+            let out = f.apply(&a, None);
             for i in 0..4 {
                 let d = (out[i] as f64 - prev[i] as f64).abs();
                 assert!(d <= slew[i] + 1e-6, "step {t} dim {i}: change {d} > {}", slew[i]);
@@ -244,22 +252,25 @@ mod tests {
     }
 
     #[test]
-    fn xy_frozen_while_gripping_z_moves() {
+    fn xy_held_at_the_flange_in_a_grasp_phase_z_moves() {
         let mut f = ActionFilter::new(enabled(), DT);
-        let start = f.apply(&[0.1, 0.2, 0.3, 0.4, 1.0], true);
+        let start = f.apply(&[0.1, 0.2, 0.3, 0.4, 1.0], None);
+        let hold = Some([0.15, 0.25]);
         for _ in 0..30 {
-            let out = f.apply(&[0.9, -0.9, -0.5, 0.4, 1.0], true);
-            assert_eq!(out[..2], start[..2]);
+            let out = f.apply(&[0.9, -0.9, -0.5, 0.4, 1.0], hold);
+            assert_eq!(out[..2], [0.15, 0.25]);
         }
         let out = f.last_filtered().unwrap();
         assert!(out[2] < start[2] - 0.3, "z should follow: {out:?}");
-        // Released: x and y move again.
-        let out = f.apply(&[0.9, -0.9, -0.5, 0.4, -1.0], false);
-        assert!(out[0] > start[0] && out[1] < start[1], "{out:?}");
-        // Without the freeze, xy move while gripping.
+        // Unfrozen: x and y move on from the held command, within the slew limit (no jump from
+        // state wound up while frozen).
+        let out = f.apply(&[0.9, -0.9, -0.5, 0.4, -1.0], None);
+        assert!(out[0] > 0.15 && out[1] < 0.25, "{out:?}");
+        assert!((out[0] - 0.15) as f64 <= enabled().slew_max[0] + 1e-6 && (0.25 - out[1]) as f64 <= enabled().slew_max[1] + 1e-6, "{out:?}");
+        // Without the freeze, xy move in a grasp phase.
         let mut f = ActionFilter::new(ActionFilterConfig { freeze_xy_while_gripping: false, ..enabled() }, DT);
-        f.apply(&[0.1, 0.2, 0.3, 0.4, 1.0], true);
-        let out = f.apply(&[0.9, -0.9, -0.5, 0.4, 1.0], true);
+        f.apply(&[0.1, 0.2, 0.3, 0.4, 1.0], hold);
+        let out = f.apply(&[0.9, -0.9, -0.5, 0.4, 1.0], hold);
         assert!(out[0] > 0.1 && out[1] < 0.2);
     }
 
@@ -269,7 +280,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for t in 0..100 {
             let g = rng.random_range(-1.0f32..1.0);
-            let out = f.apply(&[0.0, 0.0, 0.0, 0.0, g], t % 7 == 0);
+            let out = f.apply(&[0.0, 0.0, 0.0, 0.0, g], (t % 7 == 0).then_some([0.0, 0.0]));
             assert_eq!(out[4].to_bits(), g.to_bits());
         }
     }
@@ -280,7 +291,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         for _ in 0..100 {
             let a: [f32; 5] = std::array::from_fn(|_| rng.random_range(-3.0f32..3.0));
-            let out = f.apply(&a, true);
+            let out = f.apply(&a, Some([0.0, 0.0]));
             for i in 0..5 {
                 assert_eq!(out[i].to_bits(), a[i].clamp(-1.0, 1.0).to_bits());
             }
@@ -294,10 +305,10 @@ mod tests {
         for deadband in [0.0, 0.002] {
             let cfg = ActionFilterConfig { deadband: [deadband; 4], ..enabled() };
             let mut f = ActionFilter::new(cfg, DT);
-            f.apply(&[-0.7, 0.6, -0.8, 0.9, -1.0], false);
+            f.apply(&[-0.7, 0.6, -0.8, 0.9, -1.0], None);
             let mut out = [0.0; 5];
             for _ in 0..400 {
-                out = f.apply(&target, false);
+                out = f.apply(&target, None);
             }
             for i in 0..4 {
                 let e = (out[i] - target[i]).abs() as f64;
@@ -315,7 +326,7 @@ mod tests {
         for _ in 0..1000 {
             let x = 0.2 + rng.random_range(-0.1f32..0.1);
             raw.push(x as f64);
-            filt.push(f.apply(&[x, 0.0, 0.0, 0.0, 0.0], false)[0] as f64);
+            filt.push(f.apply(&[x, 0.0, 0.0, 0.0, 0.0], None)[0] as f64);
         }
         let (vr, vf) = (variance_of_steps(&raw), variance_of_steps(&filt));
         assert!(vf < 0.25 * vr, "filtered step variance {vf} vs raw {vr}");

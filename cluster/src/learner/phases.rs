@@ -772,20 +772,30 @@ fn eval_episodes(ctx: &mut RunCtx, cfg: &WorkcellConfig, policy: EvalPolicy, see
     let t0 = Instant::now();
     ctx.actors.assign(ctx.assignment(Phase::Eval, cfg, Work::Eval { policy, seed, episodes: n }), n);
     let Some(chunks) = collect_episodes(ctx, n, &format!("eval {who}"))? else { return Ok(None) };
+    let features = pnp_actor::task::obs::features(&ctx.layout.name).context("the run's observation layout")?;
     let mut tally = Tally::default();
     for c in &chunks {
-        tally.add(&episode_info(c));
+        tally.add(&episode_info(c, &features, cfg.timing.env_dt_s()));
     }
     let r = tally.report(who, &cfg.scenario, seed, t0.elapsed().as_secs_f64());
     tracing::info!(run = ctx.run_id, policy = who, pick = r.pick, place = r.place, seated = r.seated, "evaluation");
     Ok(Some(r))
 }
 
-/// An evaluation episode's outcome from its chunk.
-fn episode_info(c: &RolloutChunk) -> StepInfo {
+/// An evaluation episode's outcome from its chunk. The jerk comes from the flange positions
+/// the observations hold (before each step, and after the last), as the workcell computes it.
+fn episode_info(c: &RolloutChunk, features: &pnp_actor::task::obs::Features, dt_s: f64) -> StepInfo {
     let last = StepFlags(*c.flags.last().unwrap_or(&0));
     let count = |bit| c.flags.iter().filter(|f| StepFlags(**f).has(bit)).count() as u32;
+    let d = c.obs_dim as usize;
+    let mut path: Vec<[f64; 3]> = c.obs.chunks_exact(d).map(|o| pnp_actor::task::obs::flange_position(features, o)).collect();
+    if let Some(o) = c.next_obs.chunks_exact(d).last() {
+        path.push(pnp_actor::task::obs::flange_position(features, o));
+    }
+    let jerk_terms = path.len().saturating_sub(3) as u32;
     StepInfo {
+        jerk_sum_m_s3: pnp_actor::task::filter::jerk(&path, dt_s) * jerk_terms as f64,
+        jerk_terms,
         picked: last.has(StepFlags::PICKED),
         placed: last.has(StepFlags::PLACED),
         seated: Some(last.has(StepFlags::SEATED)),
