@@ -322,6 +322,10 @@ fn end_to_end(transport: &str) {
     assert_eq!(report["learned"], report["lineage"]["stage2"]);
     assert_eq!(report["expert"]["episodes"], 3);
     assert_eq!(report["expert_sensing"]["episodes"], 3);
+    // The flange jerk, from the observed path of every episode (a moving arm has some).
+    for who in [&report["learned"], &report["expert"]] {
+        assert!(who["mean_jerk_m_s3"].as_f64().is_some_and(|j| j > 0.0 && j.is_finite()), "{who}");
+    }
     let csv = std::fs::read_to_string(c.runs().join(&run_id).join("logs/scalars.csv")).unwrap();
     assert!(csv.contains("airl-pick/disc/disc_loss") && csv.contains("stage2/approx_kl"), "{csv}");
     // `pnp report` renders the finished run: the results table holds every policy of the
@@ -330,7 +334,7 @@ fn end_to_end(transport: &str) {
     let out = Command::new(env!("CARGO_BIN_EXE_pnp")).arg("report").arg(c.runs().join(&run_id)).arg("--out").arg(&report_dir).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
-    for want in ["| learned: bc |", "| learned: stage2 |", "| blind expert |", "| sensing expert |", "## Why episodes failed", "curves.png", "rewards.png", "g_pick", "g_place", "trajectories.png", "expert · seed"] {
+    for want in ["| learned: bc |", "| learned: stage2 |", "| blind expert |", "| sensing expert |", "## Why episodes failed", "mean flange jerk (m/s^3)", "curves.png", "rewards.png", "g_pick", "g_place", "trajectories.png", "expert · seed"] {
         assert!(md.contains(want), "`{want}` missing from report.md:\n{md}");
     }
     for png in ["curves.png", "rewards.png", "trajectories.png"] {
