@@ -55,7 +55,7 @@ enum Command {
         #[arg(long, default_value_t = 200, allow_negative_numbers = true)]
         episodes: i64,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
-        seed: i64,
+        seed: i128,
         #[arg(long)]
         json: bool,
     },
@@ -68,7 +68,7 @@ enum Command {
         #[arg(long, default_value_t = 100, allow_negative_numbers = true)]
         episodes: i64,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
-        seed: i64,
+        seed: i128,
         /// The observation layout to record (`thesis`, `thesis+target`, `contact`, `sensing`,
         /// each optionally with `:scaled`); default: the scenario's.
         #[arg(long)]
@@ -111,7 +111,7 @@ enum Command {
         #[arg(long, default_value = "smooth")]
         scenario: String,
         #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
-        seed: i64,
+        seed: i128,
         /// `absolute` or `delta` (as for `pnp eval`, whose default it shares).
         #[arg(long)]
         action_mode: Option<String>,
@@ -183,11 +183,12 @@ fn positive(name: &str, v: i64) -> Result<u64> {
     Ok(v as u64)
 }
 
-fn non_negative(name: &str, v: i64) -> Result<u64> {
+/// A seed: any u64, so that a run's own evaluation seeds (`eval/report.json`) can be given back.
+fn seed_arg(v: i128) -> Result<u64> {
     if v < 0 {
-        bail!("--{name} must not be negative, got {v}");
+        bail!("--seed must not be negative, got {v}");
     }
-    Ok(v as u64)
+    u64::try_from(v).map_err(|_| anyhow::anyhow!("--seed must be at most {}, got {v}", u64::MAX))
 }
 
 fn scenario(name: &str) -> Result<WorkcellConfig> {
@@ -288,7 +289,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Ctl(a) => roles::ctl(a)?,
         Command::Eval { policy, layout, action_mode, scenario: s, episodes, seed, json } => {
             let episodes = positive("episodes", episodes)?;
-            let seed = non_negative("seed", seed)?;
+            let seed = seed_arg(seed)?;
             let mut cfg = scenario(&s)?;
             set_action_mode(&mut cfg, action_mode.as_deref())?;
             let bar = progress_bar(episodes, &format!("eval {policy} {s}"));
@@ -320,7 +321,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Demos { phase, scenario: s, episodes, seed, layout, out } => {
             let episodes = positive("episodes", episodes)?;
-            let seed = non_negative("seed", seed)?;
+            let seed = seed_arg(seed)?;
             let mut cfg = scenario(&s)?;
             if let Some(l) = layout {
                 cfg.task.obs_layout = l;
@@ -414,7 +415,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Render { policy, scenario: s, seed, action_mode, out } => {
-            let seed = non_negative("seed", seed)?;
+            let seed = seed_arg(seed)?;
             let mut cfg = scenario(&s)?;
             set_action_mode(&mut cfg, action_mode.as_deref())?;
             let (trace, info) = if policy == "expert" {
