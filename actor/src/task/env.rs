@@ -435,7 +435,8 @@ impl PnpEnv {
                     // The filter's state is the correction applied, which is none yet.
                     a[..4].fill(0.0);
                 }
-                let hold_xy = matches!(self.cell.grip_state(), GripState::Closing { .. } | GripState::Opening).then(|| self.action_xy_at_flange());
+                let grasping = matches!(self.cell.grip_state(), GripState::Closing { .. } | GripState::Opening);
+                let hold_xy = (grasping && self.filter.config().enabled).then(|| self.action_xy_at_flange());
                 let filtered = self.filter.apply(&a, hold_xy);
                 self.denormalize(&filtered)?
             }

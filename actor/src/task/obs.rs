@@ -254,6 +254,7 @@ pub fn raw(f: Feature, s: &Signals) -> f64 {
 /// The flange position (m) an observation of `features` holds: ee_x, ee_y, ee_z, unscaled
 /// (every layout begins with them). Exact to f32's precision, since they carry no sensor noise.
 pub fn flange_position(features: &Features, obs: &[f32]) -> [f64; 3] {
+    debug_assert_eq!(features.list[..3], [Feature::EeX, Feature::EeY, Feature::EeZ]);
     std::array::from_fn(|i| {
         let f = features.list[i];
         let v = obs[i] as f64;

@@ -20,6 +20,7 @@ use anyhow::{bail, Context};
 use pnp_actor::config::{EpisodeMode, WorkcellConfig};
 use pnp_actor::demos::{DemoNoise, DemoRecorder};
 use pnp_actor::eval::{EvalReport, Tally};
+use pnp_actor::task::obs;
 use pnp_actor::task::{StepInfo, ACT_DIM};
 use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
 use pnp_common::dataset::{DemoDataset, DemoPhase, Episode, Outcome};
@@ -772,7 +773,7 @@ fn eval_episodes(ctx: &mut RunCtx, cfg: &WorkcellConfig, policy: EvalPolicy, see
     let t0 = Instant::now();
     ctx.actors.assign(ctx.assignment(Phase::Eval, cfg, Work::Eval { policy, seed, episodes: n }), n);
     let Some(chunks) = collect_episodes(ctx, n, &format!("eval {who}"))? else { return Ok(None) };
-    let features = pnp_actor::task::obs::features(&ctx.layout.name).context("the run's observation layout")?;
+    let features = obs::features(&ctx.layout.name).context("the run's observation layout")?;
     let mut tally = Tally::default();
     for c in &chunks {
         tally.add(&episode_info(c, &features, cfg.timing.env_dt_s()));
@@ -784,13 +785,13 @@ fn eval_episodes(ctx: &mut RunCtx, cfg: &WorkcellConfig, policy: EvalPolicy, see
 
 /// An evaluation episode's outcome from its chunk. The jerk comes from the flange positions
 /// the observations hold (before each step, and after the last), as the workcell computes it.
-fn episode_info(c: &RolloutChunk, features: &pnp_actor::task::obs::Features, dt_s: f64) -> StepInfo {
+fn episode_info(c: &RolloutChunk, features: &obs::Features, dt_s: f64) -> StepInfo {
     let last = StepFlags(*c.flags.last().unwrap_or(&0));
     let count = |bit| c.flags.iter().filter(|f| StepFlags(**f).has(bit)).count() as u32;
     let d = c.obs_dim as usize;
-    let mut path: Vec<[f64; 3]> = c.obs.chunks_exact(d).map(|o| pnp_actor::task::obs::flange_position(features, o)).collect();
+    let mut path: Vec<[f64; 3]> = c.obs.chunks_exact(d).map(|o| obs::flange_position(features, o)).collect();
     if let Some(o) = c.next_obs.chunks_exact(d).last() {
-        path.push(pnp_actor::task::obs::flange_position(features, o));
+        path.push(obs::flange_position(features, o));
     }
     let jerk_terms = path.len().saturating_sub(3) as u32;
     StepInfo {
