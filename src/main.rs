@@ -35,7 +35,8 @@ enum Command {
     /// Evaluate a policy: success rates with 95% intervals, episode length, safety violations.
     Eval {
         /// `expert` (the blind production expert), `expert-sensing` (the expert that reads the
-        /// held pallet's offset), or a saved policy file (`runs/<run>/bc/policy.pt`, ...): its
+        /// held pallet's offset), `expert-vision` (that, plus the stack camera's reading of the
+        /// pick column's offset), `zero` (in residual mode, the base rule alone), or a saved policy file (`runs/<run>/bc/policy.pt`, ...): its
         /// mean action, deterministic, on the expert's seeds and randomisation.
         #[arg(long, default_value = "expert")]
         policy: String,
@@ -294,8 +295,11 @@ fn run(cli: Cli) -> Result<()> {
             set_action_mode(&mut cfg, action_mode.as_deref())?;
             let bar = progress_bar(episodes, &format!("eval {policy} {s}"));
             let report = match policy.as_str() {
-                "expert" | "expert-sensing" => {
-                    let expert = pnp_actor::expert::ExpertConfig { sensing: policy == "expert-sensing", ..Default::default() };
+                "expert" | "expert-sensing" | "expert-vision" => {
+                    let expert = match policy.as_str() {
+                        "expert" => pnp_actor::expert::ExpertConfig::default(),
+                        p => pnp_actor::expert::ExpertConfig::sensing(p == "expert-vision"),
+                    };
                     pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, |done, _| bar.set_position(done))?
                 }
                 // The zero action: in residual mode, the base expert alone (the residual's

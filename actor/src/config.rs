@@ -238,6 +238,11 @@ pub struct MotionConfig {
     /// on the insertion phase only, as in residual RL for industrial insertion: exploration
     /// noise at the pick would cost grips and teach nothing the seat needs.
     pub residual_while_holding: bool,
+    /// Residual mode: the rule the policy corrects. `blind` is the production expert; `sensing`
+    /// reads the held-offset sensor and the stack camera (`sensor_noise`) and shifts its grip
+    /// and place points by them, so that the policy's correction is learned on top of the best
+    /// rule the cell's sensors allow (docs/results.md, "In harsh").
+    pub residual_base: ResidualBase,
     /// Smoothing of the policy's command before the controller (thesis ch. 3, action filter).
     pub filter: crate::task::filter::ActionFilterConfig,
 }
@@ -254,6 +259,7 @@ impl Default for MotionConfig {
             delta_max: [0.05, 0.05, 0.05, 0.1],
             residual_max: [0.02, 0.02, 0.03, 0.05],
             residual_while_holding: true,
+            residual_base: ResidualBase::Blind,
             filter: crate::task::filter::ActionFilterConfig::default(),
         }
     }
@@ -268,6 +274,15 @@ pub enum ActionMode {
     /// runs inside the environment, and x, y, z, phi in [-1, 1] shift its target by up to
     /// `residual_max`; the grip stays the expert's (g is ignored). A zero action is the expert.
     Residual,
+}
+
+/// The rule a residual policy corrects (`motion.residual_base`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResidualBase {
+    #[default]
+    Blind,
+    Sensing,
 }
 
 impl From<pnp_common::runspec::ActionModeName> for ActionMode {
@@ -340,7 +355,9 @@ pub struct TaskConfig {
 
 /// A real cell's sensors (the `sensing` layout): the held pallet's offset read from the centric
 /// fingers' encoders or a wrist camera (about a millimetre), and force from the servo currents
-/// or a wrist force sensor (a few per cent plus a floor).
+/// or a wrist force sensor (a few per cent plus a floor). The `vision` layout adds a camera over
+/// the pick stack that locates the active pallet's column once per episode, before the approach
+/// (a 2D camera calibrated to the cell: a couple of millimetres).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorNoise {
@@ -350,11 +367,14 @@ pub struct SensorNoise {
     pub force_relative_sigma: f64,
     /// A half-normal floor added to each force reading.
     pub force_sigma_n: f64,
+    /// Gaussian noise on each axis (x, y) of the stack camera's reading of the pick column's
+    /// offset from nominal; one reading per episode.
+    pub pick_offset_sigma_m: f64,
 }
 
 impl Default for SensorNoise {
     fn default() -> Self {
-        Self { held_offset_sigma_m: 0.001, force_relative_sigma: 0.02, force_sigma_n: 5.0 }
+        Self { held_offset_sigma_m: 0.001, force_relative_sigma: 0.02, force_sigma_n: 5.0, pick_offset_sigma_m: 0.002 }
     }
 }
 
@@ -572,6 +592,17 @@ impl WorkcellConfig {
         }
         if w.friction_range[0] > w.friction_range[1] || w.friction_range[0] < 0.0 {
             return bad("wear.friction_range", format!("must be 0 <= lo <= hi, got {:?}", w.friction_range));
+        }
+        let n = &self.task.sensor_noise;
+        for (field, v) in [
+            ("task.sensor_noise.held_offset_sigma_m", n.held_offset_sigma_m),
+            ("task.sensor_noise.force_relative_sigma", n.force_relative_sigma),
+            ("task.sensor_noise.force_sigma_n", n.force_sigma_n),
+            ("task.sensor_noise.pick_offset_sigma_m", n.pick_offset_sigma_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, format!("a noise level must be finite and not negative, got {v}"));
+            }
         }
         if !crate::task::obs::is_known(&self.task.obs_layout) {
             return bad("task.obs_layout", format!("unknown layout `{}` (known: {:?})", self.task.obs_layout, crate::task::obs::LAYOUT_NAMES));

@@ -123,6 +123,18 @@ pub fn evaluate_expert(cfg: WorkcellConfig, episodes: u64, seed: u64, progress: 
     evaluate_expert_with(cfg, ExpertConfig::default(), episodes, seed, progress)
 }
 
+/// Sets how an expert drives a cell of this config. Over the blind residual base an expert
+/// runs as a correction of it (zero for the blind expert itself, bounded by `residual_max` for
+/// the sensing expert), as every run in docs/results.md measured it. Over the sensing base the
+/// blind expert's pick could not be expressed (a correction waits for the grip), so the expert
+/// drives the cell directly.
+pub fn expert_drive(cfg: &mut WorkcellConfig) {
+    use crate::config::{ActionMode, ResidualBase};
+    if cfg.motion.action_mode == ActionMode::Residual && cfg.motion.residual_base != ResidualBase::Blind {
+        cfg.motion.action_mode = ActionMode::Absolute;
+    }
+}
+
 /// As [`evaluate_expert`] with an expert config (the sensing expert: `sensing = true`).
 pub fn evaluate_expert_with(
     mut cfg: WorkcellConfig,
@@ -132,8 +144,13 @@ pub fn evaluate_expert_with(
     mut progress: impl FnMut(u64, &Tally),
 ) -> Result<EvalReport, CellError> {
     cfg.task.episode_mode = EpisodeMode::TerminateOnSuccess;
+    expert_drive(&mut cfg);
     let scenario = cfg.scenario.clone();
-    let name = if expert_cfg.sensing { "expert-sensing" } else { "expert" };
+    let name = match (expert_cfg.sensing, expert_cfg.camera) {
+        (_, true) => "expert-vision",
+        (true, false) => "expert-sensing",
+        (false, false) => "expert",
+    };
     let mut env = PnpEnv::new(cfg)?;
     let mut expert = Expert::new(expert_cfg);
     let mut obs = vec![0.0; env.obs_dim()];

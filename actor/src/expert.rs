@@ -33,6 +33,24 @@ pub struct ExpertConfig {
     /// layout's sensor, noise included) and shifts its place waypoints by it, so that the pallet,
     /// not the flange, lands on the seat. Off: the blind production expert.
     pub sensing: bool,
+    /// The expert with the stack camera (the `vision` layout's sensor): it shifts its grip
+    /// waypoints by the camera's reading of the pick column's offset, so that pose noise no
+    /// longer misaligns the grip. Off: the pick goes to the nominal target.
+    pub camera: bool,
+}
+
+impl ExpertConfig {
+    /// The sensing expert: the held-offset sensor, and the stack camera where the cell has one.
+    pub fn sensing(camera: bool) -> Self {
+        Self { sensing: true, camera, ..Self::default() }
+    }
+
+    /// The sensing expert for a layout: it reads what the layout's sensors read (the camera only
+    /// in `vision`), so that it is the rule a policy of that layout is measured against.
+    pub fn sensing_for_layout(layout: &str) -> Self {
+        let camera = crate::task::obs::features(layout).is_some_and(|f| f.list.contains(&crate::task::obs::Feature::PickDx));
+        Self::sensing(camera)
+    }
 }
 
 impl Default for ExpertConfig {
@@ -49,6 +67,7 @@ impl Default for ExpertConfig {
             release_dwell_s: 1.5,
             grip_attempts: 2,
             sensing: false,
+            camera: false,
         }
     }
 }
@@ -144,7 +163,12 @@ impl Expert {
 
     /// The waypoint's flange target and the grip command.
     pub fn waypoint(&self, env: &PnpEnv, w: Waypoint) -> (Vector3<f64>, bool) {
-        let (pick, mut place) = env.targets();
+        let (mut pick, mut place) = env.targets();
+        if self.cfg.camera {
+            let [dx, dy] = env.sensed_pick_offset();
+            pick.x += dx;
+            pick.y += dy;
+        }
         if self.cfg.sensing {
             place.x -= self.held_offset[0];
             place.y -= self.held_offset[1];

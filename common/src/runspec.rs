@@ -159,6 +159,10 @@ pub enum ObsLayoutName {
     /// grip, the gripper's force and the forbidden-contact force, each with sensor noise.
     #[serde(rename = "sensing")]
     Sensing,
+    /// `sensing` plus a camera over the pick stack: the active pallet's column offset from its
+    /// nominal pose, read once per episode with the camera's noise.
+    #[serde(rename = "vision")]
+    Vision,
 }
 
 impl ObsLayoutName {
@@ -168,6 +172,7 @@ impl ObsLayoutName {
             ObsLayoutName::ThesisTarget => "thesis+target",
             ObsLayoutName::Contact => "contact",
             ObsLayoutName::Sensing => "sensing",
+            ObsLayoutName::Vision => "vision",
         }
     }
 }

@@ -99,6 +99,9 @@ struct Episode {
     sensed: Sensed,
     /// Residual mode: the base expert's command for the next step (target, phi, grip).
     base_plan: (Vector3<f64>, f64, bool),
+    /// The stack camera's reading of the active pallet's pick column offset (x, y; noise
+    /// included), taken once at the reset.
+    sensed_pick_offset: [f64; 2],
     done: bool,
 }
 
@@ -136,7 +139,11 @@ impl PnpEnv {
         let cell = Workcell::new(cfg.clone())?;
         let control_dt_s = cfg.timing.env_dt_s();
         let filter = ActionFilter::new(cfg.motion.filter.clone(), control_dt_s);
-        let base = (cfg.motion.action_mode == ActionMode::Residual).then(|| Box::new(crate::expert::Expert::new(Default::default())));
+        let base_cfg = match cfg.motion.residual_base {
+            crate::config::ResidualBase::Blind => crate::expert::ExpertConfig::default(),
+            crate::config::ResidualBase::Sensing => crate::expert::ExpertConfig::sensing(true),
+        };
+        let base = (cfg.motion.action_mode == ActionMode::Residual).then(|| Box::new(crate::expert::Expert::new(base_cfg)));
         let mut env =
             Self { cfg, cell, layout, features, ep: Episode::default(), seed: 0, sensor_rng: ChaCha8Rng::seed_from_u64(0), filter, base };
         env.reset(0, ResetOptions::default())?;
@@ -217,6 +224,16 @@ impl PnpEnv {
                 StartState::Holding { flange: f.into(), phi: 0.0 }
             }
         };
+        // The camera's noise has its own stream, so that the other sensors read as they did
+        // before it existed.
+        let sigma = cfg.task.sensor_noise.pick_offset_sigma_m;
+        let mut cam = ChaCha8Rng::seed_from_u64(seed ^ 0xCA3E_2A00);
+        let (_, c, r) = crate::cell::layout::slot_indices(active);
+        let col = column_offsets[(c + 2 * r) as usize];
+        let sensed_pick_offset = std::array::from_fn(|i| {
+            let z: f64 = StandardNormal.sample(&mut cam);
+            col[i] + sigma * z
+        });
         self.cell.reset(&ResetSpec { active, column_offsets, frictions, spheres, start })?;
         let ee = self.cell.flange_pose().translation.vector;
         let holding = opts.start == EpisodeStart::Holding;
@@ -235,6 +252,7 @@ impl PnpEnv {
             target_phi: 0.0,
             displaced: vec![false; n as usize],
             recent_pallet: vec![self.cell.pallet_pose(active).translation.vector; cfg.task.displacement_window_steps.max(1) as usize],
+            sensed_pick_offset,
             ..Default::default()
         };
         self.seed = seed;
@@ -277,6 +295,12 @@ impl PnpEnv {
     /// The sensed values, drawn once per step so that `observe` stays a pure read.
     pub fn sensed_held_offset(&self) -> [f64; 3] {
         self.ep.sensed.held_offset
+    }
+
+    /// The stack camera's reading of the active pallet's pick column offset from nominal (x, y,
+    /// m), noise included; one reading per episode.
+    pub fn sensed_pick_offset(&self) -> [f64; 2] {
+        self.ep.sensed_pick_offset
     }
 
     fn sense(&mut self, gripper_force_n: f64, contact_force_n: f64) {
@@ -345,6 +369,7 @@ impl PnpEnv {
             held_offset: self.ep.sensed.held_offset,
             contact_force_n: self.ep.sensed.contact_force_n,
             command: self.ep.target.into(),
+            pick_offset: self.ep.sensed_pick_offset,
         }
     }
 

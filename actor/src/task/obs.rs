@@ -11,7 +11,10 @@
 //!   gripper's normal force and the forbidden-contact force N_t (eq. 3.9), each with a sensor's
 //!   noise (`task.sensor_noise`); and, for precision where it matters, the error to the setpoint
 //!   per axis (clipped to 25 cm) and the commanded target's offset from the flange (the servo's
-//!   lag, clipped to 10 cm), both from the robot's own state.
+//!   lag, clipped to 10 cm), both from the robot's own state;
+//! - `vision`: `sensing` plus a camera over the pick stack: the active pallet's column offset
+//!   from its nominal pose (x, y), read once per episode with the camera's noise. The blind
+//!   expert's pick misses when that offset nears the fingers' capture range (harsh's 15 mm).
 //!
 //! A layout name may end in `:scaled`: each feature is then mapped by a fixed affine map,
 //! (raw - offset) / scale, to about [-1, 1] (positions by the workspace, errors by 2 m, the
@@ -21,7 +24,7 @@
 
 use pnp_common::ObsLayout;
 
-pub const LAYOUT_NAMES: [&str; 4] = ["thesis", "thesis+target", "contact", "sensing"];
+pub const LAYOUT_NAMES: [&str; 5] = ["thesis", "thesis+target", "contact", "sensing", "vision"];
 
 /// The suffix that turns on the fixed affine input scaling.
 pub const SCALED_SUFFIX: &str = ":scaled";
@@ -55,6 +58,8 @@ pub enum Feature {
     CommandX,
     CommandY,
     CommandZ,
+    PickDx,
+    PickDy,
 }
 
 impl Feature {
@@ -86,6 +91,8 @@ impl Feature {
             Feature::CommandX => "command_dx",
             Feature::CommandY => "command_dy",
             Feature::CommandZ => "command_dz",
+            Feature::PickDx => "pick_dx",
+            Feature::PickDy => "pick_dy",
         }
     }
 
@@ -104,6 +111,7 @@ impl Feature {
             Feature::Gripped => (0.5, 0.5),
             Feature::PalletDx | Feature::PalletDy | Feature::PalletDz => (0.0, 0.02),
             Feature::HeldDx | Feature::HeldDy | Feature::HeldDz => (0.0, 0.02),
+            Feature::PickDx | Feature::PickDy => (0.0, 0.02),
             // Already in kN in the raw layouts.
             Feature::GripperForce | Feature::ContactForce => (0.0, 1.0),
             Feature::ToSetpointX | Feature::ToSetpointY | Feature::ToSetpointZ => (0.0, TO_SETPOINT_CLIP_M),
@@ -170,10 +178,13 @@ pub fn features(name: &str) -> Option<Features> {
             f.extend(target);
             f.extend([Feature::PalletDx, Feature::PalletDy, Feature::PalletDz, Feature::GripperForce]);
         }
-        "sensing" => {
+        "sensing" | "vision" => {
             f.extend(target);
             f.extend([Feature::HeldDx, Feature::HeldDy, Feature::HeldDz, Feature::GripperForce, Feature::ContactForce]);
             f.extend([Feature::ToSetpointX, Feature::ToSetpointY, Feature::ToSetpointZ, Feature::CommandX, Feature::CommandY, Feature::CommandZ]);
+            if base == "vision" {
+                f.extend([Feature::PickDx, Feature::PickDy]);
+            }
         }
         _ => return None,
     }
@@ -217,6 +228,8 @@ pub struct Signals {
     pub contact_force_n: f64,
     /// The flange target the controller was last commanded (a robot controller knows it).
     pub command: [f64; 3],
+    /// The stack camera's reading of the active pallet's pick column offset (x, y).
+    pub pick_offset: [f64; 2],
 }
 
 /// The raw value of one feature.
@@ -248,6 +261,8 @@ pub fn raw(f: Feature, s: &Signals) -> f64 {
         Feature::CommandX => (s.command[0] - s.ee[0]).clamp(-COMMAND_CLIP_M, COMMAND_CLIP_M),
         Feature::CommandY => (s.command[1] - s.ee[1]).clamp(-COMMAND_CLIP_M, COMMAND_CLIP_M),
         Feature::CommandZ => (s.command[2] - s.ee[2]).clamp(-COMMAND_CLIP_M, COMMAND_CLIP_M),
+        Feature::PickDx => s.pick_offset[0],
+        Feature::PickDy => s.pick_offset[1],
     }
 }
 
@@ -291,10 +306,13 @@ mod tests {
         let tt = layout("thesis+target").unwrap();
         let c = layout("contact").unwrap();
         let s = layout("sensing").unwrap();
-        assert_eq!((t.dim(), tt.dim(), c.dim(), s.dim()), (8, 12, 16, 23));
+        let v = layout("vision").unwrap();
+        assert_eq!((t.dim(), tt.dim(), c.dim(), s.dim(), v.dim()), (8, 12, 16, 23, 25));
         assert_ne!(t.hash(), tt.hash());
         assert_ne!(tt.hash(), c.hash());
         assert_ne!(c.hash(), s.hash());
+        assert_ne!(s.hash(), v.hash());
+        assert_eq!(&v.features[23..], &["pick_dx", "pick_dy"]);
         assert!(layout("nope").is_none());
         assert!(layout("nope:scaled").is_none());
     }

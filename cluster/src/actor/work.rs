@@ -54,8 +54,14 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
             })
         }
         Work::Eval { policy, seed, .. } => {
+            // The sensing expert reads what the run's layout senses (the camera only in `vision`).
+            let expert_cfg = if *policy == EvalPolicy::SensingExpert { ExpertConfig::sensing_for_layout(&cfg.task.obs_layout) } else { ExpertConfig::default() };
+            let mut cfg = cfg;
+            if *policy != EvalPolicy::Learned {
+                pnp_actor::eval::expert_drive(&mut cfg);
+            }
             let mut env = PnpEnv::new(cfg)?;
-            let mut expert = Expert::new(ExpertConfig { sensing: *policy == EvalPolicy::SensingExpert, ..ExpertConfig::default() });
+            let mut expert = Expert::new(expert_cfg);
             let mut net: Option<Policy> = None;
             if *policy == EvalPolicy::Learned {
                 net = Some(wait_policy(ctx, end.as_mut(), 0)?.context("no policy weights before the assignment ended")?);
