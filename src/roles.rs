@@ -139,6 +139,15 @@ pub struct TrainArgs {
     pub transport: String,
     #[arg(long, default_value = "human")]
     pub log_format: String,
+    /// Override a key of the spec, `--set ppo.learning_rate=1e-4 --set seeds.base=3` (dotted
+    /// keys, TOML values, a bare word is a string), checked as a spec file is; the run stores
+    /// the resolved spec.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The fast path for experiments: the discriminator, the learner and the actors as threads
+    /// of this process instead of child processes (the same code, transports and numbers).
+    #[arg(long)]
+    pub in_process: bool,
 }
 
 pub fn init_logs(format: &str) -> Result<()> {
@@ -293,9 +302,17 @@ pub fn run_json(r: &pnp_proto::v1::Run) -> String {
 }
 
 pub fn train(a: TrainArgs) -> Result<()> {
-    init_logs(&a.log_format)?;
     let runs = std::path::absolute(&a.runs).context("--runs")?;
-    let last = embedded::train(&embedded::TrainOptions { spec: a.spec, runs_dir: runs, actors: a.actors, transport: a.transport, log_format: a.log_format })?;
+    if a.in_process {
+        // The roles log into one file, as the processes log into theirs.
+        let f: pnp_telemetry::LogFormat = a.log_format.parse().map_err(|e| anyhow::anyhow!("--log-format: {e}"))?;
+        let logs = runs.join("cluster-logs");
+        std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+        pnp_telemetry::init_tracing_to_file(f, &logs.join("in-process.log")).with_context(|| format!("opening {}", logs.join("in-process.log").display()))?;
+    } else {
+        init_logs(&a.log_format)?;
+    }
+    let last = embedded::train(&embedded::TrainOptions { spec: a.spec, sets: a.set, runs_dir: runs, actors: a.actors, transport: a.transport, log_format: a.log_format, in_process: a.in_process })?;
     finish(&last)?;
     if let Some(dir) = Some(PathBuf::from(&last.artifacts_dir)) {
         let report = dir.join("eval/report.json");

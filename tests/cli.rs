@@ -31,6 +31,8 @@ fn bad_arguments_get_a_clear_error_and_a_non_zero_exit() {
         (vec!["demos", "--phase", "pick", "--episodes", "0", "--out", "x.safetensors"], "--episodes must be a positive number"),
         (vec!["eval", "--seed", "-1", "--episodes", "1"], "--seed must not be negative"),
         (vec!["eval", "--seed", "18446744073709551616", "--episodes", "1"], "--seed must be at most 18446744073709551615"),
+        (vec!["train", "small", "--runs", "target/cli-set-test-runs", "--set", "ppo.lr=1"], "unknown field `lr`"),
+        (vec!["train", "small", "--runs", "target/cli-set-test-runs", "--set", "ppo.n_steps"], "KEY=VALUE"),
     ] {
         let out = pnp(&args);
         let err = String::from_utf8_lossy(&out.stderr);

@@ -8,7 +8,8 @@ use crate::render::{RenderTrace, RobotBase, Slot, TraceStep};
 use crate::task::{PnpEnv, ResetOptions, StepInfo};
 
 /// Runs one expert episode with `seed` and records what the pictures need.
-pub fn trace_expert_episode(cfg: WorkcellConfig, seed: u64) -> Result<(RenderTrace, StepInfo), CellError> {
+pub fn trace_expert_episode(mut cfg: WorkcellConfig, seed: u64) -> Result<(RenderTrace, StepInfo), CellError> {
+    crate::eval::expert_drive(&mut cfg);
     let mut expert = Expert::new(ExpertConfig::default());
     trace_episode(cfg, seed, "expert", |env, _, first| {
         if first {

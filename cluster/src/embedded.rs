@@ -8,6 +8,9 @@
 //! processes. The children run in their own process group, so a terminal's Ctrl-C reaches only
 //! this process, and each gets SIGTERM from the kernel if this process dies (PR_SET_PDEATHSIG),
 //! so that not even a `kill -9` of `pnp train` leaves them running.
+//!
+//! `pnp train --in-process` is the fast path for experiments: the same roles as threads of this
+//! one process ([`start_in_process`]), over the same transports on loopback.
 
 use std::net::{SocketAddr, TcpListener};
 use std::os::unix::process::CommandExt;
@@ -26,12 +29,17 @@ use crate::ctl::{self, Ctl};
 pub struct TrainOptions {
     /// A preset (`small`, `thesis`) or a run-spec file.
     pub spec: String,
+    /// `KEY=VALUE` overrides of the spec (`RunSpec::with_overrides`).
+    pub sets: Vec<String>,
     pub runs_dir: PathBuf,
     /// Overrides the spec's `cluster.actors` when set.
     pub actors: Option<usize>,
     /// `iceoryx2` (default) or `grpc` between the learner and the actors.
     pub transport: String,
     pub log_format: String,
+    /// The fast path for experiments: discriminator, learner and actors as threads of this
+    /// process ([`start_in_process`]) instead of child processes.
+    pub in_process: bool,
 }
 
 /// The cluster's processes; dropping it stops them (SIGTERM, then SIGKILL after 10 s).
@@ -71,6 +79,128 @@ fn token() -> String {
     use rand::Rng;
     let mut rng = rand::rng();
     (0..32).map(|_| format!("{:x}", rng.random_range(0..16u8))).collect()
+}
+
+/// A started cluster, as processes or as threads; dropping it stops it.
+trait Running {
+    /// The control API's URL and the token.
+    fn control(&self) -> (String, String);
+}
+
+impl Running for Cluster {
+    fn control(&self) -> (String, String) {
+        (self.control_url.clone(), self.token.clone())
+    }
+}
+
+/// The cluster's roles as threads of this process: the same discriminator service, learner and
+/// actors, over the same gRPC and iceoryx2 (or gRPC) transports as the processes, on loopback.
+/// Dropping it stops the actors, then the learner (which checkpoints), then the discriminator.
+pub struct InProcess {
+    pub control_url: String,
+    pub token: String,
+    disc: Option<pnp_discriminator::service::DiscServer>,
+    learner: Option<(Arc<AtomicBool>, std::thread::JoinHandle<anyhow::Result<()>>)>,
+    actors: Vec<(Arc<AtomicBool>, std::thread::JoinHandle<anyhow::Result<()>>)>,
+}
+
+impl Running for InProcess {
+    fn control(&self) -> (String, String) {
+        (self.control_url.clone(), self.token.clone())
+    }
+}
+
+impl Drop for InProcess {
+    fn drop(&mut self) {
+        let join = |name: &str, (stop, t): (Arc<AtomicBool>, std::thread::JoinHandle<anyhow::Result<()>>)| {
+            stop.store(true, Ordering::SeqCst);
+            match t.join() {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => tracing::warn!(role = name, error = format!("{e:#}"), "ended with an error"),
+                Err(_) => tracing::warn!(role = name, "panicked"),
+            }
+        };
+        for a in self.actors.drain(..) {
+            join("actor", a);
+        }
+        if let Some(l) = self.learner.take() {
+            join("learner", l);
+        }
+        if let Some(d) = self.disc.take() {
+            d.shutdown();
+        }
+    }
+}
+
+/// Starts the discriminator service, the learner and `actors` actors as threads of this process;
+/// returns once the control API answers. libtorch keeps its default threads, as in the learner
+/// and discriminator processes (behaviour cloning and the discriminator's training are not
+/// bit-identical across thread counts; the actors' batch-of-one inference is, and the PPO update
+/// sets one thread itself).
+pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyhow::Result<InProcess> {
+    std::fs::create_dir_all(runs_dir)?;
+    let token = token();
+    let disc = pnp_discriminator::service::DiscServer::start(pnp_discriminator::service::DiscServerOptions {
+        listen: addr("127.0.0.1:0"),
+        state_dir: runs_dir.join("discriminator"),
+        token: Some(token.clone()),
+        device: pnp_common::nets::default_device(),
+    })?;
+    let (control, actor) = (free_port()?, free_port()?);
+    let opts = crate::learner::LearnerOptions {
+        runs_dir: runs_dir.to_path_buf(),
+        control_listen: addr(&format!("127.0.0.1:{control}")),
+        actor_listen: addr(&format!("127.0.0.1:{actor}")),
+        discriminator_url: format!("http://{}", disc.local_addr()),
+        shm_namespace: (transport == "iceoryx2").then(|| format!("pnp-train-{}", std::process::id())),
+        token: Some(token.clone()),
+        metrics_listen: None,
+        start: None,
+        // The defaults of `pnp learner`.
+        heartbeat_timeout: Duration::from_secs(5),
+        checkpoint_every: 10,
+        tls: None,
+    };
+    let mut cluster = InProcess { control_url: format!("http://127.0.0.1:{control}"), token: token.clone(), disc: Some(disc), learner: None, actors: Vec::new() };
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = Arc::clone(&stop);
+    let learner = std::thread::Builder::new().name("pnp-learner".into()).spawn(move || crate::learner::run(&opts, s))?;
+    cluster.learner = Some((stop, learner));
+    let choice = if transport == "iceoryx2" { crate::actor::TransportChoice::Shm } else { crate::actor::TransportChoice::Grpc };
+    for i in 0..actors {
+        let opts = crate::actor::ActorOptions {
+            learner_url: format!("http://127.0.0.1:{actor}"),
+            name: format!("embedded/{i}"),
+            token: Some(token.clone()),
+            transport: choice,
+            metrics_listen: None,
+            tls_ca: None,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let s = Arc::clone(&stop);
+        let t = std::thread::Builder::new().name(format!("pnp-actor-{i}")).spawn(move || crate::actor::run(&opts, &s))?;
+        cluster.actors.push((stop, t));
+    }
+    let t0 = Instant::now();
+    loop {
+        if let Ok(c) = Ctl::connect(&cluster.control_url, Some(token.clone())) {
+            if c.health().is_ok() {
+                break;
+            }
+        }
+        if cluster.learner.as_ref().is_some_and(|(_, t)| t.is_finished()) {
+            let (_, t) = cluster.learner.take().expect("checked");
+            return Err(match t.join() {
+                Ok(Err(e)) => e.context("the learner ended at start"),
+                _ => anyhow::anyhow!("the learner ended at start"),
+            });
+        }
+        if t0.elapsed() > Duration::from_secs(60) {
+            bail!("the learner's control API did not come up within 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Ok(cluster)
 }
 
 /// Starts discriminator, learner and `actors` actors; returns once the control API answers.
@@ -159,7 +289,7 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
 
 /// Runs one spec to its end on an embedded cluster; returns the final run.
 pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
-    let mut spec = pnp_common::runspec::RunSpec::load(&opts.spec)?;
+    let mut spec = pnp_common::runspec::RunSpec::load(&opts.spec)?.with_overrides(&opts.sets, &opts.spec)?;
     if let Some(n) = opts.actors {
         spec.cluster.actors = n;
     }
@@ -174,16 +304,22 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
     }
-    let exe = std::env::current_exe()?;
-    let cluster = start_cluster(&exe, &opts.runs_dir, spec.cluster.actors, &opts.transport, &opts.log_format)?;
-    let c = Ctl::connect(&cluster.control_url, Some(cluster.token.clone()))?;
+    let (cluster, logs): (Box<dyn Running>, String) = if opts.in_process {
+        (Box::new(start_in_process(&opts.runs_dir, spec.cluster.actors, &opts.transport)?), opts.runs_dir.join("cluster-logs/in-process.log").display().to_string())
+    } else {
+        let exe = std::env::current_exe()?;
+        (Box::new(start_cluster(&exe, &opts.runs_dir, spec.cluster.actors, &opts.transport, &opts.log_format)?), opts.runs_dir.join("cluster-logs").display().to_string())
+    };
+    let (control_url, token) = cluster.control();
+    let c = Ctl::connect(&control_url, Some(token.clone()))?;
     let spec_file = opts.runs_dir.join(format!(".spec-{}.json", std::process::id()));
     std::fs::write(&spec_file, spec.to_json())?;
     let run = c.start(&spec_file.display().to_string());
     let _ = std::fs::remove_file(&spec_file);
     let run = run?;
-    println!("run {} started ({} actor(s) over {}); logs in {}", run.run_id, spec.cluster.actors, opts.transport, opts.runs_dir.join("cluster-logs").display());
-    let last = watch_until_done_or_interrupted(&c, &cluster, &run.run_id, &interrupted);
+    let how = if opts.in_process { "in this process" } else { "as processes" };
+    println!("run {} started ({} actor(s) over {}, {how}); logs in {logs}", run.run_id, spec.cluster.actors, opts.transport);
+    let last = watch_until_done_or_interrupted(&c, &control_url, &token, &run.run_id, &interrupted);
     drop(cluster);
     let last = last?;
     println!("run {} {}; artifacts in {}", last.run_id, ctl::status_name(last.status), last.artifacts_dir);
@@ -204,9 +340,9 @@ const STOP_GRACE: Duration = Duration::from_secs(60);
 
 /// Prints the run's progress until it ends; on SIGTERM or SIGINT asks the learner to stop the
 /// run (it checkpoints and ends `stopped`) and waits for that, at most [`STOP_GRACE`].
-fn watch_until_done_or_interrupted(c: &Ctl, cluster: &Cluster, run_id: &str, interrupted: &AtomicBool) -> anyhow::Result<pb::Run> {
+fn watch_until_done_or_interrupted(c: &Ctl, control_url: &str, token: &str, run_id: &str, interrupted: &AtomicBool) -> anyhow::Result<pb::Run> {
     let (tx, rx) = mpsc::channel();
-    let (url, token, id) = (cluster.control_url.clone(), cluster.token.clone(), run_id.to_string());
+    let (url, token, id) = (control_url.to_string(), token.to_string(), run_id.to_string());
     std::thread::spawn(move || {
         let r = Ctl::connect(&url, Some(token)).and_then(|w| w.watch(&id, |ev| println!("{}", ctl::describe(ev))));
         let _ = tx.send(r);

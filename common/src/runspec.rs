@@ -809,6 +809,41 @@ impl RunSpec {
         }
     }
 
+    /// The spec with `key=value` overrides (`ppo.learning_rate=1e-4`, `seeds.base=3`,
+    /// `scenario.eval=harsh`), applied in order: dotted keys into the spec, each value read as a
+    /// TOML value (a bare word is a string), and the result parsed and validated by the same
+    /// strict checks as a spec file, so an unknown key is refused with its path. `origin` names
+    /// the spec in errors.
+    pub fn with_overrides(&self, sets: &[String], origin: &str) -> Result<Self, SpecError> {
+        if sets.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut root = toml::Table::try_from(self).expect("a run spec serializes to a TOML table");
+        let origin = format!("{origin} with --set {}", sets.join(" --set "));
+        for set in sets {
+            let bad = |path: &str, message: String| SpecError::Parse { origin: origin.clone(), path: path.into(), message };
+            let (key, raw) = set.split_once('=').ok_or_else(|| bad(set, "an override is KEY=VALUE (`ppo.learning_rate=1e-4`)".into()))?;
+            let key = key.trim();
+            let parts: Vec<&str> = key.split('.').collect();
+            if parts.iter().any(|p| p.is_empty()) {
+                return Err(bad(key, "empty key segment".into()));
+            }
+            let raw = raw.trim();
+            let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+                Ok(mut t) => t.remove("v").expect("the value parsed under `v`"),
+                Err(_) => toml::Value::String(raw.to_string()),
+            };
+            let mut table = &mut root;
+            for (i, part) in parts[..parts.len() - 1].iter().enumerate() {
+                let entry = table.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                table = entry.as_table_mut().ok_or_else(|| bad(&parts[..=i].join("."), "is a value, not a section".into()))?;
+            }
+            table.insert(parts[parts.len() - 1].to_string(), value);
+        }
+        let text = toml::to_string(&root).expect("a TOML table serializes");
+        Self::from_toml_str(&text, &origin)
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a run spec serializes to TOML")
     }
@@ -1275,6 +1310,34 @@ mod tests {
         assert_eq!(e.key(), Some("observation_layout"), "{e}");
         let e = spec_err("name = \"x\"\n[scenario]\nstage3 = \"worn\"");
         assert!(e.to_string().contains("stage3"), "{e}");
+    }
+
+    #[test]
+    fn overrides_set_dotted_keys_and_are_checked_as_a_file_is() {
+        let sets = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let base = small_run_spec();
+        let spec = base.with_overrides(&sets(&["ppo.learning_rate=1e-4", "seeds.base=3", "observation_layout=vision", "scenario.eval=harsh", "stage2.start_from=\"bc\""]), "small").unwrap();
+        assert_eq!(spec.ppo.learning_rate, LearningRate::Constant(1e-4));
+        assert_eq!(spec.seeds.base, 3);
+        assert_eq!(spec.observation_layout, ObsLayoutName::Vision, "a bare word is a string");
+        assert_eq!(spec.scenario.eval, "harsh");
+        let mut back = spec.clone();
+        (back.ppo.learning_rate, back.seeds.base, back.observation_layout, back.scenario.eval) =
+            (base.ppo.learning_rate.clone(), base.seeds.base, base.observation_layout, base.scenario.eval.clone());
+        back.stage2.start_from = base.stage2.start_from.clone();
+        assert_eq!(back, base, "nothing else moved");
+        assert_eq!(base.with_overrides(&[], "small").unwrap(), base);
+        // An unknown key, a bad value and a malformed override are refused, naming the key.
+        let e = base.with_overrides(&sets(&["ppo.lr=1"]), "small").unwrap_err();
+        assert!(e.to_string().contains("ppo") && e.to_string().contains("lr") && e.to_string().contains("--set ppo.lr=1"), "{e}");
+        let e = base.with_overrides(&sets(&["ppo.n_steps=many"]), "small").unwrap_err();
+        assert_eq!(e.key(), Some("ppo.n_steps"), "{e}");
+        let e = base.with_overrides(&sets(&["ppo.n_steps=0"]), "small").unwrap_err();
+        assert!(matches!(e, SpecError::Invalid { .. }) && e.to_string().contains("n_steps"), "{e}");
+        let e = base.with_overrides(&sets(&["seeds.base.x=1"]), "small").unwrap_err();
+        assert_eq!(e.key(), Some("seeds.base"), "{e}");
+        let e = base.with_overrides(&sets(&["ppo.learning_rate"]), "small").unwrap_err();
+        assert!(e.to_string().contains("KEY=VALUE"), "{e}");
     }
 
     #[test]

@@ -31,7 +31,9 @@ pub struct RewardPanel {
 pub fn reference_states(cfg: &WorkcellConfig, seed: u64) -> Result<(PnpEnv, PnpEnv)> {
     let mut start = PnpEnv::new(cfg.clone())?;
     start.reset(seed, ResetOptions::default())?;
-    let mut holding = PnpEnv::new(cfg.clone())?;
+    let mut drive = cfg.clone();
+    pnp_actor::eval::expert_drive(&mut drive);
+    let mut holding = PnpEnv::new(drive)?;
     holding.reset(seed, ResetOptions::default())?;
     let mut expert = Expert::new(ExpertConfig::default());
     expert.reset(&holding);

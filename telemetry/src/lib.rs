@@ -15,7 +15,7 @@ mod runlog;
 pub mod scalar_csv;
 pub mod tensorboard;
 
-pub use logging::{LogFormat, init_tracing};
+pub use logging::{LogFormat, init_tracing, init_tracing_to_file};
 pub use metrics::{
     Counter, CounterFamily, Gauge, GaugeFamily, Histogram, Metrics, MetricsServer, serve,
 };

@@ -60,6 +60,24 @@ pub fn init_tracing(format: LogFormat) -> bool {
     installed.is_ok()
 }
 
+/// As [`init_tracing`], into a file (appended, no colours): `pnp train --in-process` keeps the
+/// roles' logs out of the console, where the process cluster keeps them in its log files.
+pub fn init_tracing_to_file(format: LogFormat, path: &std::path::Path) -> std::io::Result<bool> {
+    let file = std::fs::OpenOptions::new().create(true).append(true).open(path)?;
+    let filter = EnvFilter::builder()
+        .with_default_directive(LevelFilter::INFO.into())
+        .from_env_lossy();
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(false)
+        .with_writer(std::sync::Mutex::new(file));
+    let installed = match format {
+        LogFormat::Human => builder.try_init(),
+        LogFormat::Json => builder.json().try_init(),
+    };
+    Ok(installed.is_ok())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

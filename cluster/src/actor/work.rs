@@ -34,6 +34,25 @@ impl Ctx<'_> {
     fn over(&self) -> bool {
         self.changed.load(Ordering::Relaxed) || self.stop.load(Ordering::Relaxed)
     }
+
+    /// Asks the learner whether this assignment is still the current one, and marks it over
+    /// when not. The weights stream is the run's, not the assignment's: the next phase's first
+    /// weights reach an actor before its heartbeat tells it that the phase changed, and a
+    /// rollout with them under the old phase's workcell would pass for the new phase's first
+    /// round. The learner hands out a new assignment before it publishes that phase's weights,
+    /// so asking after new weights arrived tells the two apart.
+    fn still_current(&self) -> bool {
+        let (v, steps) = (self.counters.policy_version.load(Ordering::Relaxed), self.counters.env_steps.load(Ordering::Relaxed));
+        match self.session.heartbeat(self.reg.actor_id, self.reg.assignment_epoch, v, steps) {
+            Ok(r) if r.keep_running && r.assignment_epoch == self.reg.assignment_epoch => true,
+            Ok(_) => {
+                self.changed.store(true, Ordering::Relaxed);
+                false
+            }
+            // Unreachable learner: the heartbeat thread decides; the round goes on meanwhile.
+            Err(_) => !self.over(),
+        }
+    }
 }
 
 pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
@@ -159,6 +178,7 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
         let wait_s = t_wait.elapsed().as_secs_f64();
         let t_roll = std::time::Instant::now();
         match newer {
+            Some(_) if !ctx.still_current() => return Ok(()),
             Some(p) => policy = Some(p),
             None if sync || policy.is_none() => return Ok(()),
             None => {}
