@@ -1,6 +1,6 @@
 //! The fast path: `pnp train --in-process` runs the discriminator, the learner and the actor as
 //! threads of one process, over the same transports, and gives the cluster's numbers: with one
-//! actor and the same seed, the same evaluation and bit-identical policy and reward-net files.
+//! actor and the same seed, the same evaluation and bit-identical policies and reward nets.
 
 use std::path::Path;
 use std::process::Command;
@@ -45,6 +45,13 @@ fn bytes(run: &Path, file: &str) -> Vec<u8> {
     std::fs::read(run.join(file)).unwrap_or_else(|e| panic!("{}: {e}", run.join(file).display()))
 }
 
+/// A safetensors file's header, parsed (its metadata is a map, written in no fixed order), and
+/// its tensor bytes.
+fn safetensors_parts(b: &[u8]) -> (serde_json::Value, Vec<u8>) {
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    (serde_json::from_slice(&b[8..8 + n]).unwrap(), b[8 + n..].to_vec())
+}
+
 #[test]
 fn in_process_gives_the_clusters_numbers() {
     let dir = tempfile::tempdir().unwrap();
@@ -78,6 +85,9 @@ fn in_process_gives_the_clusters_numbers() {
         assert_eq!(strip(&a[key]), strip(&b[key]), "eval/report.json `{key}` differs");
     }
     for file in ["bc/policy.pt", "airl-pick/reward-net.safetensors", "airl-place/reward-net.safetensors", "airl-place/policy.pt", "stage2/policy.pt"] {
-        assert!(bytes(&cluster, file) == bytes(&fast, file), "{file} differs between the cluster and the in-process run");
+        let (ha, ta) = safetensors_parts(&bytes(&cluster, file));
+        let (hb, tb) = safetensors_parts(&bytes(&fast, file));
+        assert_eq!(ha, hb, "{file}: the header (metadata, shapes, offsets) differs");
+        assert!(ta == tb, "{file}: the tensors differ between the cluster and the in-process run");
     }
 }

@@ -243,6 +243,11 @@ pub struct MotionConfig {
     /// and place points by them, so that the policy's correction is learned on top of the best
     /// rule the cell's sensors allow (docs/results.md, "In harsh").
     pub residual_base: ResidualBase,
+    /// The grip command's hysteresis h on g in [-1, 1] (absolute and delta modes): g > h
+    /// closes, g < -h opens, in between the last command holds. 0 is the thesis's raw g (closed
+    /// while g > 0), under which a policy exploring g lets go of a carried pallet whenever its
+    /// noise crosses zero.
+    pub grip_hysteresis: f64,
     /// Smoothing of the policy's command before the controller (thesis ch. 3, action filter).
     pub filter: crate::task::filter::ActionFilterConfig,
 }
@@ -260,6 +265,7 @@ impl Default for MotionConfig {
             residual_max: [0.02, 0.02, 0.03, 0.05],
             residual_while_holding: true,
             residual_base: ResidualBase::Blind,
+            grip_hysteresis: 0.0,
             filter: crate::task::filter::ActionFilterConfig::default(),
         }
     }
@@ -563,6 +569,10 @@ impl WorkcellConfig {
                     }
                 }
             }
+        }
+        let h = self.motion.grip_hysteresis;
+        if !(0.0..1.0).contains(&h) {
+            return bad("motion.grip_hysteresis", format!("must be in [0, 1), got {h}"));
         }
         for (field, v) in [("motion.delta_max", self.motion.delta_max), ("motion.residual_max", self.motion.residual_max)] {
             if v.iter().any(|x| !(*x > 0.0)) {

@@ -102,6 +102,8 @@ struct Episode {
     /// The stack camera's reading of the active pallet's pick column offset (x, y; noise
     /// included), taken once at the reset.
     sensed_pick_offset: [f64; 2],
+    /// The grip command in effect (what `motion.grip_hysteresis` holds between thresholds).
+    grip_cmd: bool,
     done: bool,
 }
 
@@ -253,6 +255,7 @@ impl PnpEnv {
             displaced: vec![false; n as usize],
             recent_pallet: vec![self.cell.pallet_pose(active).translation.vector; cfg.task.displacement_window_steps.max(1) as usize],
             sensed_pick_offset,
+            grip_cmd: holding,
             ..Default::default()
         };
         self.seed = seed;
@@ -400,9 +403,14 @@ impl PnpEnv {
             }
             .clamp(m.workspace_min[i], m.workspace_max[i]);
         }
+        let g = action[4] as f64;
+        let h = m.grip_hysteresis;
         let close = match m.action_mode {
             ActionMode::Residual => self.ep.base_plan.2,
-            _ => action[4] > 0.0,
+            _ if h == 0.0 => g > 0.0,
+            _ if g > h => true,
+            _ if g < -h => false,
+            _ => self.ep.grip_cmd,
         };
         Ok((Vector3::new(out[0], out[1], out[2]), out[3], close))
     }
@@ -472,6 +480,7 @@ impl PnpEnv {
         let (task, reward_cfg) = (&cfg.task, &cfg.reward);
         let mode = cfg.task.episode_mode;
         let residual_shift = target - self.ep.base_plan.0;
+        self.ep.grip_cmd = close;
         self.ep.target = target;
         self.ep.target_phi = phi;
         // After the episode has been decided (fixed-horizon mode), the robot still moves but the

@@ -191,7 +191,11 @@ fn collect_episodes(ctx: &RunCtx, n: u64, what: &str) -> anyhow::Result<Option<V
         }
         if let Some(c) = ctx.inbox.recv(Duration::from_millis(100)) {
             let i = c.meta.sequence;
-            if i < n && got[i as usize].is_none() && ctx.actors.episode_done(i) {
+            if c.meta.policy_version != 0 {
+                // A training round's chunk (episodes carry version 0): an actor finished a
+                // round of the phase before while this one was handed out.
+                ctx.metrics.dropped_chunks.inc_by("stale", 1);
+            } else if i < n && got[i as usize].is_none() && ctx.actors.episode_done(i) {
                 got[i as usize] = Some(c);
                 done += 1;
                 ctx.progress.episodes(what, done, n);
