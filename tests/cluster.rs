@@ -431,6 +431,44 @@ fn a_killed_learner_resumes_from_its_checkpoint_and_loses_nothing() {
     assert!(at_kill >= 4);
 }
 
+/// A learner killed, then its newest checkpoint damaged on disk: the restarted learner sets
+/// that checkpoint aside (kept, renamed, logged), resumes from the one before it, and the run
+/// completes with every remaining artifact intact.
+#[test]
+fn a_damaged_newest_checkpoint_is_set_aside_and_the_run_resumes_from_the_one_before() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut c = Cluster::new("iceoryx2");
+    c.start_all();
+    let rounds = 12;
+    let run = c.ctl().start(&c.write_spec("long", &long_pick(rounds))).unwrap();
+    // Checkpoints every 2 updates: at 6, there are at least two.
+    c.wait_for(&run.run_id, 120, "six updates", |_| c.updates(&run.run_id) >= 6);
+    kill9(c.learner.as_mut().unwrap());
+    let store = pnp_learner::registry::RunStore::open(c.runs()).unwrap();
+    let manifest = store.artifacts.manifest(&run.run_id).unwrap();
+    let ckpts: Vec<String> = manifest.entries().into_iter().map(|e| e.name).filter(|n| n.starts_with("airl-pick/ppo-")).collect();
+    assert!(ckpts.len() >= 2, "{ckpts:?}");
+    let newest = ckpts.last().unwrap().clone();
+    let path = store.artifacts.path_of(&run.run_id, &newest);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x20;
+    bytes[mid + 1] ^= 0x20;
+    std::fs::write(&path, bytes).unwrap();
+    c.start_learner();
+    let r = c.wait_for(&run.run_id, 240, "completion", is_final);
+    assert_eq!(status_name(r.status), "completed", "{}", c.logs());
+    assert_eq!(phase(&r, "airl-pick").updates, rounds);
+    let log = c.log("learner");
+    assert!(log.contains("a damaged checkpoint was set aside") && log.contains(&newest), "{log}");
+    let previous = &ckpts[ckpts.len() - 2];
+    let resumed = log.lines().find(|l| l.contains("resuming from checkpoint")).unwrap_or_else(|| panic!("no resume in\n{log}"));
+    assert!(resumed.contains(previous.as_str()), "resumed from the wrong checkpoint: {resumed}");
+    let kept: Vec<_> = std::fs::read_dir(path.parent().unwrap()).unwrap().filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n.contains(".damaged-")).collect();
+    assert_eq!(kept.len(), 1, "the damaged file is kept: {kept:?}");
+    verify_artifacts(&c.runs(), &run.run_id);
+}
+
 #[test]
 fn a_killed_discriminator_resumes_and_the_run_goes_on() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());

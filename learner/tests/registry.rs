@@ -256,6 +256,34 @@ fn damaged_or_missing_artifacts_are_refused_by_name() {
     }
 }
 
+/// A damaged artifact set aside leaves the manifest and the registry, keeps its bytes under a
+/// `.damaged-*` name, and leaves the rest of the run verifying; its name can be written again.
+#[test]
+fn a_damaged_artifact_is_set_aside_and_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = RunStore::open(dir.path()).unwrap();
+    let id = store.create_run(&spec("aside")).unwrap().id;
+    store.save(&id, None, "ckpt/ppo-000001.bin", &[1u8; 512]).unwrap();
+    store.save(&id, None, "ckpt/ppo-000002.bin", &[2u8; 512]).unwrap();
+    let path = store.artifacts.path_of(&id, "ckpt/ppo-000002.bin");
+    flip_byte(&path, 10);
+    assert!(store.artifacts.verify(&id).is_err());
+    let aside = store.set_aside(&id, "ckpt/ppo-000002.bin").unwrap().expect("the file is kept");
+    assert!(aside.file_name().unwrap().to_str().unwrap().starts_with("ppo-000002.bin.damaged-"), "{}", aside.display());
+    let mut damaged = [2u8; 512];
+    damaged[10] ^= 0x01;
+    assert_eq!(std::fs::read(&aside).unwrap(), damaged, "the damaged bytes are kept as they were");
+    assert!(!path.exists());
+    let rest: Vec<String> = store.artifacts.verify(&id).expect("the rest verifies").into_iter().map(|e| e.name).collect();
+    assert!(rest.contains(&"ckpt/ppo-000001.bin".to_string()) && !rest.iter().any(|n| n.contains("000002")), "{rest:?}");
+    assert!(store.registry.artifact(&id, "ckpt/ppo-000002.bin").unwrap().is_none());
+    assert!(store.artifacts.manifest(&id).unwrap().latest("ckpt/ppo-").unwrap().name.ends_with("000001.bin"));
+    assert!(matches!(store.load(&id, "ckpt/ppo-000002.bin"), Err(StoreError::Artifact(ArtifactError::NotInManifest { .. }))));
+    store.save(&id, None, "ckpt/ppo-000002.bin", &[3u8; 512]).unwrap();
+    assert_eq!(store.load(&id, "ckpt/ppo-000002.bin").unwrap(), vec![3u8; 512]);
+    assert!(matches!(store.set_aside(&id, "ckpt/nope"), Err(StoreError::Artifact(ArtifactError::NotInManifest { .. }))));
+}
+
 #[test]
 fn a_saved_artifact_is_never_overwritten() {
     let dir = tempfile::tempdir().unwrap();

@@ -311,8 +311,32 @@ fn checkpoint_prefix(phase: Phase) -> String {
     format!("{}/ppo-", phase.as_str())
 }
 
+/// The phase's newest checkpoint that loads, newest first. A damaged one (its SHA-256, or a
+/// file that does not parse) is set aside, kept under a `.damaged-*` name and logged, and the
+/// next older one is tried: damage costs the updates since the checkpoint before it, not the run.
+fn newest_intact_checkpoint(ctx: &RunCtx, phase: Phase) -> anyhow::Result<Option<Ppo>> {
+    let prefix = checkpoint_prefix(phase);
+    let mut names: Vec<String> = ctx.store.artifacts.manifest(ctx.run_id)?.entries().into_iter().map(|e| e.name).filter(|n| n.starts_with(&prefix)).collect();
+    names.sort();
+    while let Some(name) = names.pop() {
+        let loaded = ctx.store.load(ctx.run_id, &name).map_err(anyhow::Error::from).and_then(|bytes| Ok(Ppo::load_checkpoint_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?));
+        match loaded {
+            Ok(ppo) => {
+                tracing::info!(run = ctx.run_id, checkpoint = %name, steps = ppo.counters.num_timesteps, "resuming from checkpoint");
+                return Ok(Some(ppo));
+            }
+            Err(e) => {
+                let aside = ctx.store.set_aside(ctx.run_id, &name)?;
+                let kept = aside.map_or("its file was gone".to_string(), |p| format!("kept as {}", p.display()));
+                tracing::warn!(run = ctx.run_id, checkpoint = %name, error = format!("{e:#}"), "a damaged checkpoint was set aside ({kept}); trying the one before it");
+            }
+        }
+    }
+    Ok(None)
+}
+
 /// Runs PPO rounds through the actors until `total` steps; resumes from the phase's newest
-/// checkpoint. Returns the trained agent, or `None` when stopped (after a checkpoint).
+/// intact checkpoint. Returns the trained agent, or `None` when stopped (after a checkpoint).
 fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> anyhow::Result<Option<(Ppo, serde_json::Value)>> {
     let phase = t.phase;
     let cfg = ppo_config(ctx.spec);
@@ -320,14 +344,8 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     if cfg.normalize_obs || cfg.normalize_reward {
         bail!("`ppo.normalize_obs` and `ppo.normalize_reward` are not supported by the service yet (actors would need the statistics)");
     }
-    let prefix = checkpoint_prefix(phase);
-    let mut ppo = match ctx.store.artifacts.manifest(ctx.run_id)?.latest(&prefix) {
-        Some(e) => {
-            let bytes = ctx.store.load(ctx.run_id, &e.name)?;
-            let ppo = Ppo::load_checkpoint_bytes(Path::new(&e.name), &bytes, &ctx.layout, Device::Cpu)?;
-            tracing::info!(run = ctx.run_id, checkpoint = %e.name, steps = ppo.counters.num_timesteps, "resuming from checkpoint");
-            ppo
-        }
+    let mut ppo = match newest_intact_checkpoint(ctx, phase)? {
+        Some(ppo) => ppo,
         None => {
             let mut ppo = Ppo::new(cfg.clone(), ctx.layout.dim(), ACT_DIM, ctx.spec.seeds.of(phase), t.total, Device::Cpu)?;
             if let Some(w) = &t.init {

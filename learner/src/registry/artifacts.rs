@@ -273,6 +273,28 @@ impl ArtifactStore {
         Ok(bytes)
     }
 
+    /// Sets a damaged artifact aside: it leaves the manifest (the commit), then its file is
+    /// renamed to `<name>.damaged-<unix ms>` beside it, kept for inspection and never read by
+    /// the store again. Returns the new path (`None` when the file was already gone). A crash
+    /// between the two leaves an unlisted file, which the store ignores.
+    pub fn set_aside(&self, run_id: &str, name: &str) -> Result<Option<PathBuf>, ArtifactError> {
+        check_artifact_name(name)?;
+        let _lock = self.lock(run_id)?;
+        let mut manifest = self.manifest(run_id)?;
+        let path = self.path_of(run_id, name);
+        if manifest.artifacts.remove(name).is_none() {
+            return Err(ArtifactError::NotInManifest { path });
+        }
+        let json = serde_json::to_vec_pretty(&manifest).expect("a manifest serializes");
+        write_atomic(&self.manifest_path(run_id), &json)?;
+        let aside = path.with_file_name(format!("{}.damaged-{}", path.file_name().and_then(|n| n.to_str()).unwrap_or("artifact"), now_unix_ms()));
+        match std::fs::rename(&path, &aside) {
+            Ok(()) => Ok(Some(aside)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(ArtifactError::Io { path, source }),
+        }
+    }
+
     /// Checks every committed artifact of the run; the first damaged or missing one is the error.
     pub fn verify(&self, run_id: &str) -> Result<Vec<ArtifactEntry>, ArtifactError> {
         let entries = self.manifest(run_id)?.entries();

@@ -556,6 +556,14 @@ impl Registry {
         self.sql(tx.commit())
     }
 
+    /// Forgets an artifact the store set aside as damaged (its file is kept, renamed).
+    pub fn forget_artifact(&self, id: &str, name: &str) -> Result<()> {
+        let tx = self.immediate()?;
+        self.status_in(&tx, id)?;
+        self.sql(tx.execute("DELETE FROM artifacts WHERE run_id = ?1 AND name = ?2", params![id, name]))?;
+        self.sql(tx.commit())
+    }
+
     /// Every artifact recorded for a run, by name.
     pub fn artifacts(&self, id: &str) -> Result<Vec<ArtifactRecord>> {
         let mut stmt = self.sql(

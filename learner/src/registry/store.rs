@@ -67,6 +67,14 @@ impl RunStore {
         Ok(entry)
     }
 
+    /// Sets a damaged artifact aside in the store and forgets it in the registry (the store
+    /// first: it is the commit point). Returns where the file now is, if it still exists.
+    pub fn set_aside(&self, run_id: &str, name: &str) -> Result<Option<std::path::PathBuf>, StoreError> {
+        let aside = self.artifacts.set_aside(run_id, name)?;
+        self.registry.forget_artifact(run_id, name)?;
+        Ok(aside)
+    }
+
     /// Reads an artifact, checking its SHA-256 against the manifest and the registry.
     pub fn load(&self, run_id: &str, name: &str) -> Result<Vec<u8>, StoreError> {
         let Some(record) = self.registry.artifact(run_id, name)? else {
