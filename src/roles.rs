@@ -144,8 +144,9 @@ pub struct TrainArgs {
     /// the resolved spec.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// The fast path for experiments: the discriminator, the learner and the actors as threads
-    /// of this process instead of child processes (the same code, transports and numbers).
+    /// One process for experiments and debugging: the discriminator, the learner and the
+    /// actors as threads of this process instead of child processes (the same code, transports
+    /// and numbers).
     #[arg(long)]
     pub in_process: bool,
 }

@@ -9,8 +9,8 @@
 //! this process, and each gets SIGTERM from the kernel if this process dies (PR_SET_PDEATHSIG),
 //! so that not even a `kill -9` of `pnp train` leaves them running.
 //!
-//! `pnp train --in-process` is the fast path for experiments: the same roles as threads of this
-//! one process ([`start_in_process`]), over the same transports on loopback.
+//! `pnp train --in-process` runs the same roles as threads of this one process
+//! ([`start_in_process`]), over the same transports on loopback.
 
 use std::net::{SocketAddr, TcpListener};
 use std::os::unix::process::CommandExt;
@@ -37,8 +37,8 @@ pub struct TrainOptions {
     /// `iceoryx2` (default) or `grpc` between the learner and the actors.
     pub transport: String,
     pub log_format: String,
-    /// The fast path for experiments: discriminator, learner and actors as threads of this
-    /// process ([`start_in_process`]) instead of child processes.
+    /// One process: discriminator, learner and actors as threads of this process
+    /// ([`start_in_process`]) instead of child processes.
     pub in_process: bool,
 }
 
