@@ -276,7 +276,11 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
         }
         for (name, c) in &mut cluster.children {
             if let Ok(Some(status)) = c.try_wait() {
-                bail!("{name} exited at start ({status}); see {}", logs.join(format!("{name}.log")).display());
+                let log = logs.join(format!("{name}.log"));
+                // Its last words say why (a held runs directory, a port in use, a bad spec).
+                let text = std::fs::read_to_string(&log).unwrap_or_default();
+                let last = text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim();
+                bail!("{name} exited at start ({status}): {last}\n(its log: {})", log.display());
             }
         }
         if t0.elapsed() > Duration::from_secs(60) {

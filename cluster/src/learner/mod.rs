@@ -98,6 +98,9 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     crate::token::check_bind(&opts.control_listen, &opts.token, "control API")?;
     crate::token::check_bind(&opts.actor_listen, &opts.token, "actor service")?;
     std::fs::create_dir_all(&opts.runs_dir).with_context(|| format!("creating {}", opts.runs_dir.display()))?;
+    let owner = format!("{}:{}", hostname(), std::process::id());
+    // One learner per runs directory; the lease is held until this function returns.
+    let _lease = pnp_learner::registry::LearnerLease::acquire(&opts.runs_dir, &owner)?;
     let store = RunStore::open(&opts.runs_dir)?;
     let progress = Arc::new(Progress::default());
     let metrics = Arc::new(LearnerMetrics::new());
@@ -115,7 +118,6 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             tracing::info!(run = %run.id, "started the boot run");
         }
     }
-    let owner = format!("{}:{}", hostname(), std::process::id());
     let actors = Actors::new(opts.heartbeat_timeout, opts.shm_namespace.clone().unwrap_or_default());
     // Runs a crashed learner left running or stopping are resumed first.
     let mut resume: Vec<String> = store.registry.stale_runs(Duration::ZERO)?.into_iter().map(|r| r.id).collect();
