@@ -149,6 +149,14 @@ pub struct TrainArgs {
     /// and numbers).
     #[arg(long)]
     pub in_process: bool,
+    /// Go on with this interrupted or stopped run (with its own spec) instead of starting one.
+    /// Without it, the newest interrupted run of the same spec is resumed, and the terminal
+    /// says so.
+    #[arg(long, value_name = "RUN", conflicts_with = "new")]
+    pub resume: Option<String>,
+    /// Start a fresh run even where an interrupted run of the same spec could be resumed.
+    #[arg(long)]
+    pub new: bool,
 }
 
 pub fn init_logs(format: &str) -> Result<()> {
@@ -313,7 +321,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     } else {
         init_logs(&a.log_format)?;
     }
-    let last = embedded::train(&embedded::TrainOptions { spec: a.spec, sets: a.set, runs_dir: runs, actors: a.actors, transport: a.transport, log_format: a.log_format, in_process: a.in_process })?;
+    let last = embedded::train(&embedded::TrainOptions { spec: a.spec, sets: a.set, runs_dir: runs, actors: a.actors, transport: a.transport, log_format: a.log_format, in_process: a.in_process, resume: a.resume, new: a.new })?;
     finish(&last)?;
     if let Some(dir) = Some(PathBuf::from(&last.artifacts_dir)) {
         let report = dir.join("eval/report.json");

@@ -39,10 +39,12 @@ fn processes_naming(dir: &Path) -> Vec<String> {
     found
 }
 
-fn interrupt_mid_run(signal: &str) {
+/// Starts `pnp train` on `spec_text`, interrupts it with `signal` once airl-pick runs, and
+/// checks the orderly stop; returns the folder, the runs directory and the spec file.
+fn interrupt_mid_run(signal: &str, spec_text: &str) -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let spec = dir.path().join("long.toml");
-    std::fs::write(&spec, LONG).unwrap();
+    std::fs::write(&spec, spec_text).unwrap();
     let runs = dir.path().join("runs");
     let mut child = Command::new(env!("CARGO_BIN_EXE_pnp"))
         .args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap()])
@@ -82,6 +84,7 @@ fn interrupt_mid_run(signal: &str) {
     assert!(!exit.success(), "an interrupted job exits non-zero: {exit:?}");
     assert!(stdout.contains("interrupted: stopping run"), "{stdout}");
     assert!(stderr.contains("ended `stopped` in phase airl-pick") && stderr.contains("every process of the cluster has stopped"), "{stderr}");
+    assert!(stderr.contains("--resume 000001-"), "the terminal says how to go on: {stderr}");
     // The registry holds the run as stopped, not failed.
     let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
     let run = store.registry.runs_with_status(&[pnp_learner::registry::RunStatus::Stopped]).unwrap();
@@ -89,14 +92,53 @@ fn interrupt_mid_run(signal: &str) {
     // No orphans: nothing of the cluster is left running.
     let left = processes_naming(&runs);
     assert!(left.is_empty(), "still running after SIG{signal}: {left:?}");
+    (dir, runs, spec)
 }
 
 #[test]
 fn sigterm_stops_the_run_then_every_process() {
-    interrupt_mid_run("TERM");
+    interrupt_mid_run("TERM", LONG);
 }
 
 #[test]
 fn sigint_stops_the_run_then_every_process() {
-    interrupt_mid_run("INT");
+    interrupt_mid_run("INT", LONG);
+}
+
+/// Long enough to be interrupted, short enough to finish: 24 rounds of 256 steps.
+const SHORT: &str = r#"
+name = "long"
+phases = ["demos", "airl-pick"]
+[demos]
+pick_episodes = 2
+place_episodes = 1
+[airl]
+demo_batch_size = 64
+total_timesteps_pick = 6144
+[ppo]
+n_steps = 256
+batch_size = 64
+n_epochs = 2
+"#;
+
+/// Run again after Ctrl-C, the same job says it resumes the interrupted run and finishes it
+/// from its checkpoints (no second run); `--resume` of a finished run is refused, naming it.
+#[test]
+fn a_rerun_after_an_interruption_resumes_the_run_and_says_so() {
+    let (_dir, runs, spec) = interrupt_mid_run("INT", SHORT);
+    let pnp = env!("CARGO_BIN_EXE_pnp");
+    let out = Command::new(pnp).args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap()]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("resuming run 000001-long (stopped, in phase airl-pick"), "{stdout}");
+    assert!(stdout.contains("run 000001-long completed"), "{stdout}");
+    let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
+    let all = store.registry.list_runs().unwrap();
+    assert_eq!(all.len(), 1, "no second run: {:?}", all.iter().map(|r| &r.id).collect::<Vec<_>>());
+    assert_eq!(all[0].attempts, 2);
+    let pick = store.registry.phase(&all[0].id, pnp_common::runspec::Phase::AirlPick).unwrap();
+    assert_eq!(pick.metrics.as_ref().and_then(|m| m["updates"].as_u64()), Some(24), "{:?}", pick.metrics);
+    let again = Command::new(pnp).args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap(), "--resume", "000001-long"]).output().unwrap();
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(!again.status.success() && err.contains("--resume 000001-long: that run is completed"), "{err}");
 }

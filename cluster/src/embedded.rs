@@ -40,6 +40,10 @@ pub struct TrainOptions {
     /// One process: discriminator, learner and actors as threads of this process
     /// ([`start_in_process`]) instead of child processes.
     pub in_process: bool,
+    /// Go on with this interrupted or stopped run (its own spec) instead of starting one.
+    pub resume: Option<String>,
+    /// Start a fresh run even where an interrupted run of the same spec could be resumed.
+    pub new: bool,
 }
 
 /// The cluster's processes; dropping it stops them (SIGTERM, then SIGKILL after 10 s).
@@ -291,6 +295,64 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
     Ok(cluster)
 }
 
+/// Which run this job drives: `Some(id)` to go on with an interrupted or stopped one, `None` to
+/// start a fresh one. Runs a job left behind (killed: `running`; interrupted: `stopped`) are
+/// never taken silently: by default the newest one of the same spec is resumed and the terminal
+/// says so; with `--new` a fresh run starts and the interrupted ones are left `stopped`, for a
+/// later `--resume`. Works on the registry before any learner starts, after checking that no
+/// learner holds the directory.
+fn choose_run(opts: &TrainOptions, spec: &pnp_common::runspec::RunSpec) -> anyhow::Result<Option<String>> {
+    use pnp_learner::registry::{LearnerLease, PhaseStatus, RunStatus, RunStore};
+    std::fs::create_dir_all(&opts.runs_dir)?;
+    // A live learner owns the registry: say so now, before touching it.
+    drop(LearnerLease::acquire(&opts.runs_dir, &format!("pnp train {}", std::process::id()))?);
+    let store = RunStore::open(&opts.runs_dir)?;
+    let unfinished = store.registry.runs_with_status(&[RunStatus::Running, RunStatus::Stopping, RunStatus::Stopped])?;
+    let resume_cmd = |id: &str| format!("pnp train {} --runs {} --resume {id}", opts.spec, opts.runs_dir.display());
+    // The resolved spec as the run would store it, to tell "the same job again" from another.
+    let same_spec = |r: &pnp_learner::registry::RunRecord| serde_json::to_value(&r.spec).ok() == serde_json::to_value(spec).ok();
+    let chosen = match (&opts.resume, opts.new) {
+        (Some(_), true) => bail!("--resume and --new exclude each other"),
+        (Some(id), false) => {
+            let Some(r) = unfinished.iter().find(|r| &r.id == id) else {
+                let known: Vec<String> = unfinished.iter().map(|r| format!("{} ({})", r.id, r.status)).collect();
+                let status = store.registry.run(id).map(|r| r.status.to_string()).unwrap_or_else(|_| "not in this runs directory".into());
+                bail!("--resume {id}: that run is {status}; runs that can be resumed here: {}", if known.is_empty() { "none".to_string() } else { known.join(", ") });
+            };
+            Some(r.clone())
+        }
+        (None, true) => None,
+        (None, false) => match unfinished.iter().filter(|r| same_spec(r)).max_by_key(|r| r.seq) {
+            Some(r) => Some(r.clone()),
+            None => None,
+        },
+    };
+    // Runs a killed job left `running` would be taken first by the learner, ahead of this job's
+    // run: all but the chosen one are stopped (their checkpoints stay) and named.
+    for r in unfinished.iter().filter(|r| r.status.is_active() && chosen.as_ref().is_none_or(|c| c.id != r.id)) {
+        for p in store.registry.phases(&r.id)? {
+            if p.status == PhaseStatus::Running {
+                store.registry.stop_phase(&r.id, p.phase, None)?;
+            }
+        }
+        if r.status == RunStatus::Running {
+            store.registry.set_run_status(&r.id, RunStatus::Stopping, None)?;
+        }
+        store.registry.set_run_status(&r.id, RunStatus::Stopped, None)?;
+        println!("run {} was interrupted; left stopped with its checkpoints (go on with it: {})", r.id, resume_cmd(&r.id));
+    }
+    for r in unfinished.iter().filter(|r| r.status == RunStatus::Stopped && chosen.as_ref().is_none_or(|c| c.id != r.id)) {
+        println!("run {} is stopped (go on with it: {})", r.id, resume_cmd(&r.id));
+    }
+    let Some(r) = chosen else { return Ok(None) };
+    let at = store.registry.phases(&r.id)?.into_iter().find(|p| p.status != PhaseStatus::Completed).map_or("-".to_string(), |p| p.phase.as_str().to_string());
+    println!("resuming run {} ({}, in phase {at}; it goes on from its checkpoints with its own spec; `--new` starts a fresh run instead)", r.id, r.status);
+    if r.status == RunStatus::Stopped {
+        store.registry.set_run_status(&r.id, RunStatus::Queued, None)?;
+    }
+    Ok(Some(r.id.clone()))
+}
+
 /// Runs one spec to its end on an embedded cluster; returns the final run.
 pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     let mut spec = pnp_common::runspec::RunSpec::load(&opts.spec)?.with_overrides(&opts.sets, &opts.spec)?;
@@ -308,6 +370,7 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
     }
+    let resume = choose_run(opts, &spec)?;
     let (cluster, logs): (Box<dyn Running>, String) = if opts.in_process {
         (Box::new(start_in_process(&opts.runs_dir, spec.cluster.actors, &opts.transport)?), opts.runs_dir.join("cluster-logs/in-process.log").display().to_string())
     } else {
@@ -316,13 +379,23 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     };
     let (control_url, token) = cluster.control();
     let c = Ctl::connect(&control_url, Some(token.clone()))?;
-    let spec_file = opts.runs_dir.join(format!(".spec-{}.json", std::process::id()));
-    std::fs::write(&spec_file, spec.to_json())?;
-    let run = c.start(&spec_file.display().to_string());
-    let _ = std::fs::remove_file(&spec_file);
-    let run = run?;
     let how = if opts.in_process { "in this process" } else { "as processes" };
-    println!("run {} started ({} actor(s) over {}, {how}); logs in {logs}", run.run_id, spec.cluster.actors, opts.transport);
+    let run = match resume {
+        Some(id) => {
+            let run = c.status(&id)?;
+            println!("run {} resumed ({} actor(s) over {}, {how}); logs in {logs}", run.run_id, spec.cluster.actors, opts.transport);
+            run
+        }
+        None => {
+            let spec_file = opts.runs_dir.join(format!(".spec-{}.json", std::process::id()));
+            std::fs::write(&spec_file, spec.to_json())?;
+            let run = c.start(&spec_file.display().to_string());
+            let _ = std::fs::remove_file(&spec_file);
+            let run = run?;
+            println!("run {} started ({} actor(s) over {}, {how}); logs in {logs}", run.run_id, spec.cluster.actors, opts.transport);
+            run
+        }
+    };
     let last = watch_until_done_or_interrupted(&c, &control_url, &token, &run.run_id, &interrupted);
     drop(cluster);
     let last = last?;
@@ -330,10 +403,13 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     if interrupted.load(Ordering::SeqCst) {
         let at = last.phases.iter().find(|p| ctl::status_name(p.status) != "completed").map_or("-", |p| p.name.as_str());
         bail!(
-            "interrupted: run {} ended `{}` in phase {at} (its artifacts and checkpoints are under {}); every process of the cluster has stopped",
+            "interrupted: run {} ended `{}` in phase {at} (its artifacts and checkpoints are under {}); every process of the cluster has stopped. Go on with it: pnp train {} --runs {} --resume {}",
             last.run_id,
             ctl::status_name(last.status),
-            last.artifacts_dir
+            last.artifacts_dir,
+            opts.spec,
+            opts.runs_dir.display(),
+            last.run_id
         );
     }
     Ok(last)
