@@ -25,7 +25,8 @@ fn a_second_train_on_a_live_runs_directory_is_refused_and_the_first_run_complete
     // The first learner is up once its lease names it.
     let lease = runs.join(".learner.lock");
     let t0 = Instant::now();
-    while !std::fs::read_to_string(&lease).is_ok_and(|t| t.contains("learner ")) {
+    // (Only a learner writes it: `pnp train` itself only asks.)
+    while !std::fs::read_to_string(&lease).is_ok_and(|t| t.starts_with("learner ")) {
         assert!(t0.elapsed() < Duration::from_secs(60), "the first learner never took its lease");
         std::thread::sleep(Duration::from_millis(50));
     }

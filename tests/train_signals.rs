@@ -142,3 +142,63 @@ fn a_rerun_after_an_interruption_resumes_the_run_and_says_so() {
     let err = String::from_utf8_lossy(&again.stderr);
     assert!(!again.status.success() && err.contains("--resume 000001-long: that run is completed"), "{err}");
 }
+
+/// The learner of a running job killed with SIGKILL: `pnp train` says so, restarts it, the run
+/// resumes from its checkpoint and completes, and the job succeeds (no bare transport error).
+#[test]
+fn a_killed_learner_is_restarted_and_the_job_finishes() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("short.toml");
+    std::fs::write(&spec, SHORT).unwrap();
+    let runs = dir.path().join("runs");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pnp"))
+        .args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = mpsc::channel();
+    let stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.contains("airl-pick: ") && line.contains("update 4,") {
+                let _ = tx.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    rx.recv_timeout(Duration::from_secs(120)).expect("four airl-pick updates within 120 s");
+    let learner: Vec<u32> = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let cmd = String::from_utf8_lossy(&std::fs::read(e.path().join("cmdline")).ok()?).replace('\0', " ");
+            (cmd.contains(&runs.to_string_lossy().to_string()) && cmd.contains(" learner ")).then(|| e.file_name().to_str()?.parse().ok())?
+        })
+        .collect();
+    assert_eq!(learner.len(), 1, "one learner process: {learner:?}");
+    assert!(Command::new("kill").arg("-KILL").arg(learner[0].to_string()).status().unwrap().success());
+    let t0 = Instant::now();
+    let exit = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(180), "pnp train did not finish after its learner was killed");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stdout = reader.join().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(exit.success(), "the job finishes: {stdout}\n{stderr}");
+    assert!(stdout.contains("learner exited") && stdout.contains("restarted it (1 of at most 5)"), "{stdout}");
+    assert!(stdout.contains("run 000001-long completed"), "{stdout}");
+    let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
+    let run = store.registry.run("000001-long").unwrap();
+    assert_eq!(run.attempts, 2, "resumed once");
+    let pick = store.registry.phase(&run.id, pnp_common::runspec::Phase::AirlPick).unwrap();
+    assert_eq!(pick.metrics.as_ref().and_then(|m| m["updates"].as_u64()), Some(24), "{:?}", pick.metrics);
+    assert!(processes_naming(&runs).is_empty(), "nothing left running");
+}

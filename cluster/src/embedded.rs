@@ -51,6 +51,32 @@ pub struct Cluster {
     pub children: Vec<(String, Child)>,
     pub control_url: String,
     pub token: String,
+    /// What restarting a child needs: the binary, the log folder and each child's arguments.
+    exe: PathBuf,
+    logs: PathBuf,
+    args: Vec<Vec<String>>,
+    restarts: Vec<u32>,
+}
+
+/// A role that dies is restarted at most this many times in one job.
+const MAX_RESTARTS: u32 = 5;
+
+/// Starts one role of the binary, its output appended to `<logs>/<name>.log`, in its own
+/// process group, with SIGTERM from the kernel if this process dies.
+fn spawn_role(exe: &Path, logs: &Path, token: &str, name: &str, args: &[String]) -> anyhow::Result<Child> {
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(logs.join(format!("{name}.log")))?;
+    let mut cmd = Command::new(exe);
+    cmd.args(args).env("PNP_TOKEN", token).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).process_group(0);
+    // SAFETY: prctl is async-signal-safe; the closure allocates nothing.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn().with_context(|| format!("starting {name}"))
 }
 
 impl Drop for Cluster {
@@ -89,11 +115,41 @@ fn token() -> String {
 trait Running {
     /// The control API's URL and the token.
     fn control(&self) -> (String, String);
+    /// Restarts the roles that died; says what it did, one line each. An error when a role
+    /// keeps dying.
+    fn supervise(&mut self) -> anyhow::Result<Vec<String>> {
+        Ok(Vec::new())
+    }
 }
 
 impl Running for Cluster {
     fn control(&self) -> (String, String) {
         (self.control_url.clone(), self.token.clone())
+    }
+
+    fn supervise(&mut self) -> anyhow::Result<Vec<String>> {
+        let mut said = Vec::new();
+        for i in 0..self.children.len() {
+            let status = match self.children[i].1.try_wait() {
+                Ok(Some(status)) => status,
+                _ => continue,
+            };
+            let name = self.children[i].0.clone();
+            let log = self.logs.join(format!("{name}.log"));
+            if self.restarts[i] >= MAX_RESTARTS {
+                bail!("{name} died {} times ({status}); giving up (its log: {})", MAX_RESTARTS + 1, log.display());
+            }
+            self.restarts[i] += 1;
+            let child = spawn_role(&self.exe, &self.logs, &self.token, &name, &self.args[i])?;
+            self.children[i].1 = child;
+            let what = match name.as_str() {
+                "learner" => "the run resumes from its newest checkpoint",
+                "discriminator" => "it resumes from its checkpoint; the learner retries meanwhile",
+                _ => "it registers again and gets the newest weights",
+            };
+            said.push(format!("{name} exited ({status}); restarted it ({} of at most {MAX_RESTARTS}): {what} (its log: {})", self.restarts[i], log.display()));
+        }
+        Ok(said)
     }
 }
 
@@ -215,28 +271,30 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
     let (control, actor, disc) = (free_port()?, free_port()?, free_port()?);
     let token = token();
     let ns = format!("pnp-train-{}", std::process::id());
-    let spawn = |name: &str, args: Vec<String>| -> anyhow::Result<(String, Child)> {
-        let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
-        let mut cmd = Command::new(exe);
-        cmd.args(&args).env("PNP_TOKEN", &token).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log).process_group(0);
-        // SAFETY: prctl is async-signal-safe; the closure allocates nothing.
-        unsafe {
-            cmd.pre_exec(|| {
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                Ok(())
-            });
-        }
-        let child = cmd.spawn().with_context(|| format!("starting {name}"))?;
-        Ok((name.to_string(), child))
+    let mut cluster = Cluster {
+        children: Vec::new(),
+        control_url: format!("http://127.0.0.1:{control}"),
+        token: token.clone(),
+        exe: exe.to_path_buf(),
+        logs: logs.clone(),
+        args: Vec::new(),
+        restarts: Vec::new(),
     };
-    let mut cluster = Cluster { children: Vec::new(), control_url: format!("http://127.0.0.1:{control}"), token: token.clone() };
+    let spawn = |cluster: &mut Cluster, name: &str, args: Vec<String>| -> anyhow::Result<()> {
+        // A fresh log per job; a restart appends to it.
+        std::fs::File::create(logs.join(format!("{name}.log")))?;
+        let child = spawn_role(exe, &logs, &token, name, &args)?;
+        cluster.children.push((name.to_string(), child));
+        cluster.args.push(args);
+        cluster.restarts.push(0);
+        Ok(())
+    };
     let lf = log_format.to_string();
-    cluster.children.push(spawn(
+    spawn(
+        &mut cluster,
         "discriminator",
         vec!["discriminator".into(), "--state".into(), runs_dir.join("discriminator").display().to_string(), "--listen".into(), format!("127.0.0.1:{disc}"), "--log-format".into(), lf.clone()],
-    )?);
+    )?;
     let mut learner = vec![
         "learner".into(),
         "--runs".into(),
@@ -253,10 +311,11 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
     if transport == "iceoryx2" {
         learner.extend(["--shm-namespace".into(), ns.clone()]);
     }
-    cluster.children.push(spawn("learner", learner)?);
+    spawn(&mut cluster, "learner", learner)?;
     let actor_transport = if transport == "iceoryx2" { "iceoryx2" } else { "grpc" };
     for i in 0..actors {
-        cluster.children.push(spawn(
+        spawn(
+            &mut cluster,
             &format!("actor-{i}"),
             vec![
                 "actor".into(),
@@ -269,7 +328,7 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
                 "--log-format".into(),
                 lf.clone(),
             ],
-        )?);
+        )?;
     }
     let t0 = Instant::now();
     loop {
@@ -305,7 +364,7 @@ fn choose_run(opts: &TrainOptions, spec: &pnp_common::runspec::RunSpec) -> anyho
     use pnp_learner::registry::{LearnerLease, PhaseStatus, RunStatus, RunStore};
     std::fs::create_dir_all(&opts.runs_dir)?;
     // A live learner owns the registry: say so now, before touching it.
-    drop(LearnerLease::acquire(&opts.runs_dir, &format!("pnp train {}", std::process::id()))?);
+    LearnerLease::check(&opts.runs_dir)?;
     let store = RunStore::open(&opts.runs_dir)?;
     let unfinished = store.registry.runs_with_status(&[RunStatus::Running, RunStatus::Stopping, RunStatus::Stopped])?;
     let resume_cmd = |id: &str| format!("pnp train {} --runs {} --resume {id}", opts.spec, opts.runs_dir.display());
@@ -371,7 +430,7 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
         signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
     }
     let resume = choose_run(opts, &spec)?;
-    let (cluster, logs): (Box<dyn Running>, String) = if opts.in_process {
+    let (mut cluster, logs): (Box<dyn Running>, String) = if opts.in_process {
         (Box::new(start_in_process(&opts.runs_dir, spec.cluster.actors, &opts.transport)?), opts.runs_dir.join("cluster-logs/in-process.log").display().to_string())
     } else {
         let exe = std::env::current_exe()?;
@@ -396,7 +455,7 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
             run
         }
     };
-    let last = watch_until_done_or_interrupted(&c, &control_url, &token, &run.run_id, &interrupted);
+    let last = watch_until_done_or_interrupted(&c, cluster.as_mut(), &control_url, &token, &run.run_id, &interrupted);
     drop(cluster);
     let last = last?;
     println!("run {} {}; artifacts in {}", last.run_id, ctl::status_name(last.status), last.artifacts_dir);
@@ -418,21 +477,42 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
 /// How long a stopped run may take to checkpoint and end before its processes are stopped anyway.
 const STOP_GRACE: Duration = Duration::from_secs(60);
 
-/// Prints the run's progress until it ends; on SIGTERM or SIGINT asks the learner to stop the
-/// run (it checkpoints and ends `stopped`) and waits for that, at most [`STOP_GRACE`].
-fn watch_until_done_or_interrupted(c: &Ctl, control_url: &str, token: &str, run_id: &str, interrupted: &AtomicBool) -> anyhow::Result<pb::Run> {
-    let (tx, rx) = mpsc::channel();
-    let (url, token, id) = (control_url.to_string(), token.to_string(), run_id.to_string());
-    std::thread::spawn(move || {
-        let r = Ctl::connect(&url, Some(token)).and_then(|w| w.watch(&id, |ev| println!("{}", ctl::describe(ev))));
-        let _ = tx.send(r);
-    });
+/// Prints the run's progress until it ends, restarting roles that die (a restarted learner
+/// resumes the run, and the watch reconnects to it); on SIGTERM or SIGINT asks the learner to
+/// stop the run (it checkpoints and ends `stopped`) and waits for that, at most [`STOP_GRACE`].
+fn watch_until_done_or_interrupted(c: &Ctl, cluster: &mut dyn Running, control_url: &str, token: &str, run_id: &str, interrupted: &AtomicBool) -> anyhow::Result<pb::Run> {
+    let watcher = || {
+        let (tx, rx) = mpsc::channel();
+        let (url, token, id) = (control_url.to_string(), token.to_string(), run_id.to_string());
+        std::thread::spawn(move || {
+            let r = Ctl::connect(&url, Some(token)).and_then(|w| w.watch(&id, |ev| println!("{}", ctl::describe(ev))));
+            let _ = tx.send(r);
+        });
+        rx
+    };
+    let mut rx = watcher();
     let mut stop_asked: Option<Instant> = None;
+    // When the last role restart happened: a watch that breaks soon after reconnects.
+    let mut restarted: Option<Instant> = None;
     loop {
         match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(r) => return r,
+            Ok(Ok(run)) => return Ok(run),
+            Ok(Err(e)) => {
+                // The learner went away under the watch: once it is back (restarted), watch again.
+                if stop_asked.is_none() && wait_for_learner(c, cluster, &mut restarted)? {
+                    rx = watcher();
+                    continue;
+                }
+                return Err(e.context(format!("watching run {run_id}")));
+            }
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("watching run {run_id}: the watcher ended without an answer"),
             Err(mpsc::RecvTimeoutError::Timeout) => {}
+        }
+        if stop_asked.is_none() {
+            for line in cluster.supervise()? {
+                println!("{line}");
+                restarted = Some(Instant::now());
+            }
         }
         match stop_asked {
             None if interrupted.load(Ordering::SeqCst) => {
@@ -450,6 +530,25 @@ fn watch_until_done_or_interrupted(c: &Ctl, control_url: &str, token: &str, run_
             _ => {}
         }
     }
+}
+
+/// After a broken watch: supervises for up to 30 s, and says whether a role was restarted in
+/// the last two minutes and the control API answers again (then the watch reconnects; a break
+/// with no restart behind it is the caller's error).
+fn wait_for_learner(c: &Ctl, cluster: &mut dyn Running, restarted: &mut Option<Instant>) -> anyhow::Result<bool> {
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(30) {
+        for line in cluster.supervise()? {
+            println!("{line}");
+            *restarted = Some(Instant::now());
+        }
+        let recent = restarted.is_some_and(|t| t.elapsed() < Duration::from_secs(120));
+        if recent && c.health().is_ok() {
+            return Ok(true);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    Ok(false)
 }
 
 /// The address a role binds by default, parsed.

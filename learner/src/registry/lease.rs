@@ -33,6 +33,31 @@ pub struct LearnerLease {
 }
 
 impl LearnerLease {
+    /// Says whether a learner holds the directory now, without taking the lease or writing
+    /// anything (`pnp train` asks before it touches the registry).
+    pub fn check(dir: &Path) -> Result<(), LeaseError> {
+        let path = dir.join(LEASE_FILE);
+        let io = |source| LeaseError::Io { path: path.clone(), source };
+        let mut file = match OpenOptions::new().read(true).write(true).open(&path) {
+            Ok(f) => f,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(e) => return Err(io(e)),
+        };
+        match file.try_lock() {
+            Ok(()) => Ok(()),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Self::held(dir, &mut file)),
+            Err(std::fs::TryLockError::Error(e)) => Err(io(e)),
+        }
+    }
+
+    fn held(dir: &Path, file: &mut File) -> LeaseError {
+        let mut holder = String::new();
+        let _ = file.read_to_string(&mut holder);
+        let holder = holder.trim();
+        let holder = if holder.is_empty() { "a learner that has not written its name yet".to_string() } else { holder.to_string() };
+        LeaseError::Held { dir: dir.to_path_buf(), holder }
+    }
+
     /// Takes the runs directory's lease for `owner` (a host and pid, for the message a second
     /// learner prints), or says who holds it. Never waits.
     pub fn acquire(dir: &Path, owner: &str) -> Result<Self, LeaseError> {
@@ -41,13 +66,7 @@ impl LearnerLease {
         let mut file = OpenOptions::new().create(true).truncate(false).read(true).write(true).open(&path).map_err(io)?;
         match file.try_lock() {
             Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                let holder = holder.trim();
-                let holder = if holder.is_empty() { "a learner that has not written its name yet".to_string() } else { holder.to_string() };
-                return Err(LeaseError::Held { dir: dir.to_path_buf(), holder });
-            }
+            Err(std::fs::TryLockError::WouldBlock) => return Err(Self::held(dir, &mut file)),
             Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
         }
         let since = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
@@ -70,7 +89,9 @@ mod tests {
         let e = LearnerLease::acquire(dir.path(), "host-b:99").unwrap_err();
         assert!(matches!(e, LeaseError::Held { .. }), "{e}");
         assert!(e.to_string().contains("host-a:1234") && e.to_string().contains(&dir.path().display().to_string()), "{e}");
+        assert!(matches!(LearnerLease::check(dir.path()), Err(LeaseError::Held { .. })));
         drop(first);
+        LearnerLease::check(dir.path()).unwrap();
         let second = LearnerLease::acquire(dir.path(), "host-b:99").unwrap();
         drop(second);
         let text = std::fs::read_to_string(dir.path().join(LEASE_FILE)).unwrap();
