@@ -36,7 +36,8 @@ enum Command {
     Eval {
         /// `expert` (the blind production expert), `expert-sensing` (the expert that reads the
         /// held pallet's offset), `expert-vision` (that, plus the stack camera's reading of the
-        /// pick column's offset), `zero` (in residual mode, the base rule alone), or a saved policy file (`runs/<run>/bc/policy.pt`, ...): its
+        /// pick column's offset), `zero` (in residual mode, the base rule alone), or a saved
+        /// policy file (`runs/<run>/bc/policy.pt`, ...): its
         /// mean action, deterministic, on the expert's seeds and randomisation.
         #[arg(long, default_value = "expert")]
         policy: String,

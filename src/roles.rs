@@ -45,10 +45,10 @@ pub struct LearnerArgs {
     #[arg(long)]
     pub start: Option<String>,
     /// Seconds of silence after which an actor is dropped.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = pnp_cluster::learner::DEFAULT_HEARTBEAT_TIMEOUT_S)]
     pub heartbeat_timeout_s: f64,
     /// A PPO checkpoint every this many updates (and at each phase's end and on stop).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = pnp_cluster::learner::DEFAULT_CHECKPOINT_EVERY)]
     pub checkpoint_every: u64,
     /// PEM certificate chain: the control API and the actor service serve TLS (with --tls-key).
     #[arg(long, requires = "tls_key")]

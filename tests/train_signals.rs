@@ -39,26 +39,22 @@ fn processes_naming(dir: &Path) -> Vec<String> {
     found
 }
 
-/// Starts `pnp train` on `spec_text`, interrupts it with `signal` once airl-pick runs, and
-/// checks the orderly stop; returns the folder, the runs directory and the spec file.
-fn interrupt_mid_run(signal: &str, spec_text: &str) -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let spec = dir.path().join("long.toml");
-    std::fs::write(&spec, spec_text).unwrap();
-    let runs = dir.path().join("runs");
+/// Starts `pnp train SPEC --runs RUNS` and returns once a line of its output passes `ready`
+/// (within 120 s, else the test fails saying `what`): the child, and a thread that collects the
+/// whole output until it ends.
+fn train_until(spec: &Path, runs: &Path, what: &str, ready: fn(&str) -> bool) -> (std::process::Child, std::thread::JoinHandle<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_pnp"))
         .args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap()])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait for the first PPO update of airl-pick, then interrupt.
     let (tx, rx) = mpsc::channel();
     let stdout = child.stdout.take().unwrap();
     let reader = std::thread::spawn(move || {
         let mut all = String::new();
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if line.contains("airl-pick: ") {
+            if ready(&line) {
                 let _ = tx.send(());
             }
             all.push_str(&line);
@@ -66,7 +62,19 @@ fn interrupt_mid_run(signal: &str, spec_text: &str) -> (tempfile::TempDir, std::
         }
         all
     });
-    rx.recv_timeout(Duration::from_secs(120)).expect("airl-pick started within 120 s");
+    rx.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|_| panic!("{what} within 120 s"));
+    (child, reader)
+}
+
+/// Starts `pnp train` on `spec_text`, interrupts it with `signal` once airl-pick runs, and
+/// checks the orderly stop; returns the folder, the runs directory and the spec file.
+fn interrupt_mid_run(signal: &str, spec_text: &str) -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("long.toml");
+    std::fs::write(&spec, spec_text).unwrap();
+    let runs = dir.path().join("runs");
+    // Wait for the first PPO update of airl-pick, then interrupt.
+    let (mut child, reader) = train_until(&spec, &runs, "airl-pick started", |l| l.contains("airl-pick: "));
     let status = Command::new("kill").arg(format!("-{signal}")).arg(child.id().to_string()).status().unwrap();
     assert!(status.success());
     let t0 = Instant::now();
@@ -151,26 +159,7 @@ fn a_killed_learner_is_restarted_and_the_job_finishes() {
     let spec = dir.path().join("short.toml");
     std::fs::write(&spec, SHORT).unwrap();
     let runs = dir.path().join("runs");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_pnp"))
-        .args(["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let (tx, rx) = mpsc::channel();
-    let stdout = child.stdout.take().unwrap();
-    let reader = std::thread::spawn(move || {
-        let mut all = String::new();
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if line.contains("airl-pick: ") && line.contains("update 4,") {
-                let _ = tx.send(());
-            }
-            all.push_str(&line);
-            all.push('\n');
-        }
-        all
-    });
-    rx.recv_timeout(Duration::from_secs(120)).expect("four airl-pick updates within 120 s");
+    let (mut child, reader) = train_until(&spec, &runs, "four airl-pick updates", |l| l.contains("airl-pick: ") && l.contains("update 4,"));
     let learner: Vec<u32> = std::fs::read_dir("/proc")
         .unwrap()
         .filter_map(|e| e.ok())

@@ -216,9 +216,8 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
         token: Some(token.clone()),
         metrics_listen: None,
         start: None,
-        // The defaults of `pnp learner`.
-        heartbeat_timeout: Duration::from_secs(5),
-        checkpoint_every: 10,
+        heartbeat_timeout: Duration::from_secs_f64(crate::learner::DEFAULT_HEARTBEAT_TIMEOUT_S),
+        checkpoint_every: crate::learner::DEFAULT_CHECKPOINT_EVERY,
         tls: None,
     };
     let mut cluster = InProcess { control_url: format!("http://127.0.0.1:{control}"), token: token.clone(), disc: Some(disc), learner: None, actors: Vec::new() };
@@ -381,10 +380,7 @@ fn choose_run(opts: &TrainOptions, spec: &pnp_common::runspec::RunSpec) -> anyho
             Some(r.clone())
         }
         (None, true) => None,
-        (None, false) => match unfinished.iter().filter(|r| same_spec(r)).max_by_key(|r| r.seq) {
-            Some(r) => Some(r.clone()),
-            None => None,
-        },
+        (None, false) => unfinished.iter().filter(|r| same_spec(r)).max_by_key(|r| r.seq).cloned(),
     };
     // Runs a killed job left `running` would be taken first by the learner, ahead of this job's
     // run: all but the chosen one are stopped (their checkpoints stay) and named.

@@ -26,6 +26,11 @@ use actors::Actors;
 use phases::{PhaseEnd, RunCtx};
 use progress::Progress;
 
+/// Seconds of silence after which a learner drops an actor (`pnp learner`'s default).
+pub const DEFAULT_HEARTBEAT_TIMEOUT_S: f64 = 5.0;
+/// A PPO checkpoint every this many updates (`pnp learner`'s default).
+pub const DEFAULT_CHECKPOINT_EVERY: u64 = 10;
+
 #[derive(Debug, Clone)]
 pub struct LearnerOptions {
     pub runs_dir: PathBuf,

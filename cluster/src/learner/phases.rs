@@ -316,8 +316,8 @@ fn checkpoint_prefix(phase: Phase) -> String {
 /// next older one is tried: damage costs the updates since the checkpoint before it, not the run.
 fn newest_intact_checkpoint(ctx: &RunCtx, phase: Phase) -> anyhow::Result<Option<Ppo>> {
     let prefix = checkpoint_prefix(phase);
+    // Sorted by name, and so by update count (zero-padded).
     let mut names: Vec<String> = ctx.store.artifacts.manifest(ctx.run_id)?.entries().into_iter().map(|e| e.name).filter(|n| n.starts_with(&prefix)).collect();
-    names.sort();
     while let Some(name) = names.pop() {
         let loaded = ctx.store.load(ctx.run_id, &name).map_err(anyhow::Error::from).and_then(|bytes| Ok(Ppo::load_checkpoint_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?));
         match loaded {
