@@ -8,9 +8,8 @@
 //! `PNP_SKIP_DOCKER_TESTS=1` skips it. Run alone:
 //! `cargo test --release --test compose -- --nocapture`.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 const IMAGE: &str = "pnp:e2e";
@@ -58,41 +57,15 @@ fn log(start: Instant, msg: &str) {
     eprintln!("[compose e2e {:>6.1}s] {msg}", start.elapsed().as_secs_f64());
 }
 
-/// Runs `cmd`, killing it after `timeout`; stdout and stderr are captured.
+mod support;
+
+/// Runs `cmd`, killing it after `timeout` (with the stacks of what hung on stderr).
 fn run(cmd: &mut Command, timeout: Duration) -> Output {
-    let what = format!("{cmd:?}");
-    let mut child = cmd
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start {what}: {e}"));
-    let mut out_pipe = child.stdout.take().unwrap();
-    let mut err_pipe = child.stderr.take().unwrap();
-    let out_t = std::thread::spawn(move || {
-        let mut v = Vec::new();
-        let _ = out_pipe.read_to_end(&mut v);
-        v
-    });
-    let err_t = std::thread::spawn(move || {
-        let mut v = Vec::new();
-        let _ = err_pipe.read_to_end(&mut v);
-        v
-    });
-    let deadline = Instant::now() + timeout;
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let s = child.wait().unwrap();
-            eprintln!("timed out after {timeout:?}: {what}");
-            break s;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    Output { status, stdout: out_t.join().unwrap(), stderr: err_t.join().unwrap() }
+    let ran = support::run(cmd, timeout);
+    if ran.timed_out {
+        eprintln!("{}", ran.stacks);
+    }
+    ran.output
 }
 
 fn text(o: &Output) -> String {
@@ -226,7 +199,7 @@ impl Ctl {
 
 /// `GET path` over HTTP/1.0; the body, or None when the server does not answer 200.
 fn http_get(addr: &str, path: &str) -> Option<String> {
-    use std::io::Write;
+    use std::io::{Read, Write};
     let mut c = std::net::TcpStream::connect(addr).ok()?;
     c.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
     write!(c, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").ok()?;

@@ -4,6 +4,12 @@
 
 use std::path::Path;
 use std::process::Command;
+use std::time::Duration;
+
+mod support;
+
+/// A tiny run takes well under a minute; past this it is a hang, and the test says where.
+const TIMEOUT: Duration = Duration::from_secs(8 * 60);
 
 /// Every phase, a few PPO rounds each: about half a minute per run on 2 cores.
 const TINY: &str = r#"
@@ -36,8 +42,15 @@ episodes = 2
 fn train(spec: &Path, runs: &Path, extra: &[&str]) -> std::path::PathBuf {
     let mut args = vec!["train", spec.to_str().unwrap(), "--runs", runs.to_str().unwrap(), "--set", "eval.episodes=4"];
     args.extend(extra);
-    let out = Command::new(env!("CARGO_BIN_EXE_pnp")).args(&args).output().expect("run pnp train");
-    assert!(out.status.success(), "pnp train {extra:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let ran = support::run(Command::new(env!("CARGO_BIN_EXE_pnp")).args(&args), TIMEOUT);
+    assert!(
+        !ran.timed_out && ran.output.status.success(),
+        "pnp train {extra:?} {}:\n{}\n{}\n{}",
+        if ran.timed_out { "hung" } else { "failed" },
+        ran.text(),
+        support::log_tails(runs, 60),
+        ran.stacks
+    );
     runs.join("000001-tiny")
 }
 

@@ -168,6 +168,34 @@ impl Running for InProcess {
     fn control(&self) -> (String, String) {
         (self.control_url.clone(), self.token.clone())
     }
+
+    /// Threads are not restarted: a role thread that ends while the job runs (an error it
+    /// cannot retry, or a panic) ends the job with what it said, rather than leaving the run
+    /// waiting for it.
+    fn supervise(&mut self) -> anyhow::Result<Vec<String>> {
+        let ended = |t: &Option<(Arc<AtomicBool>, std::thread::JoinHandle<anyhow::Result<()>>)>| t.as_ref().is_some_and(|(_, t)| t.is_finished());
+        if ended(&self.learner) {
+            let (_, t) = self.learner.take().expect("checked");
+            return Err(thread_end(t).context("the learner thread ended while the run went on"));
+        }
+        if let Some(i) = self.actors.iter().position(|(_, t)| t.is_finished()) {
+            let (_, t) = self.actors.remove(i);
+            return Err(thread_end(t).context(format!("actor thread {i} ended while the run went on")));
+        }
+        Ok(Vec::new())
+    }
+}
+
+/// Why a finished role thread ended: its error, its panic's message, or that it returned.
+fn thread_end(t: std::thread::JoinHandle<anyhow::Result<()>>) -> anyhow::Error {
+    match t.join() {
+        Ok(Ok(())) => anyhow::anyhow!("it returned"),
+        Ok(Err(e)) => e,
+        Err(panic) => {
+            let msg = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned()).unwrap_or_else(|| "a panic".into());
+            anyhow::anyhow!("it panicked: {msg}")
+        }
+    }
 }
 
 impl Drop for InProcess {
@@ -249,10 +277,7 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
         }
         if cluster.learner.as_ref().is_some_and(|(_, t)| t.is_finished()) {
             let (_, t) = cluster.learner.take().expect("checked");
-            return Err(match t.join() {
-                Ok(Err(e)) => e.context("the learner ended at start"),
-                _ => anyhow::anyhow!("the learner ended at start"),
-            });
+            return Err(thread_end(t).context("the learner ended at start"));
         }
         if t0.elapsed() > Duration::from_secs(60) {
             bail!("the learner's control API did not come up within 60 s");
