@@ -13,7 +13,7 @@ PNP_VENV="${PNP_VENV:-$PNP_HOME/venv}"
 TORCH_VERSION="2.15.0"          # the libtorch version tch 0.27 expects
 PY_TEST_REQS=(
   "stable-baselines3==2.7.*" "gymnasium" "numpy" "safetensors" "tensorboard" "scipy"
-  "tqdm" "rich" "scikit-learn"
+  "tqdm" "rich" "scikit-learn" "onnx==1.24.*" "onnxruntime==1.32.*"
 )
 IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
 
@@ -38,7 +38,7 @@ if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] 
 fi
 
 if [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; then
-  if ! "$PY" -c "import stable_baselines3, imitation, safetensors, tensorboard, gymnasium" 2>/dev/null; then
+  if ! "$PY" -c "import stable_baselines3, imitation, safetensors, tensorboard, gymnasium, onnx, onnxruntime" 2>/dev/null; then
     log "installing the reference libraries for the parity tests"
     "$PY" -m pip install --quiet --disable-pip-version-check "${PY_TEST_REQS[@]}"
     "$PY" -m pip install --quiet --disable-pip-version-check --no-deps "imitation==$IMITATION_VERSION"

@@ -5,10 +5,11 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use pnp_actor::WorkcellConfig;
-use pnp_actor::eval::EvalReport;
+use pnp_actor::eval::{EvalReport, Tally};
 use pnp_common::dataset::DemoPhase;
 use std::path::PathBuf;
 
+mod onnx;
 mod report;
 mod roles;
 
@@ -60,6 +61,10 @@ enum Command {
         seed: i128,
         #[arg(long)]
         json: bool,
+        /// Also write each episode's outcome to this file, one JSON object a line (`seed`,
+        /// `picked`, `placed`, `seated`, `steps`): for comparing two policies seed by seed.
+        #[arg(long)]
+        episodes_out: Option<PathBuf>,
     },
     /// Record expert demonstrations (pick or place episodes of exactly the horizon).
     Demos {
@@ -120,6 +125,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write a saved policy in a format other tools run.
+    Export {
+        #[command(subcommand)]
+        what: ExportWhat,
+    },
     /// A finished run as Markdown and pictures: the results table (thesis table 4.1's shape),
     /// why episodes failed, the learning curves; from the run's own files, nothing re-run.
     Report {
@@ -127,6 +137,38 @@ enum Command {
         run: PathBuf,
         #[arg(long)]
         out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum ExportWhat {
+    /// The policy's deterministic action as an ONNX graph (opset 17): raw observations in, the
+    /// action in [-1, 1] out, the observation scaling folded in; metadata with the layout's
+    /// features and hash and the cell's action settings (docs/export.md).
+    Onnx {
+        /// A saved policy file (`runs/<run>/stage2/policy.pt`, ...).
+        #[arg(long)]
+        policy: PathBuf,
+        /// The scenario whose action settings (workspace, residual bounds, filter) the metadata
+        /// records: `smooth`, `worn`, `harsh`, or a scenario .toml.
+        #[arg(long, default_value = "worn")]
+        scenario: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write a reference set to check another runtime against: observations from
+        /// rollouts of the checkpoint in the scenario, with pnp's own action for each
+        /// (safetensors: `obs`, `action`).
+        #[arg(long)]
+        samples: Option<PathBuf>,
+        /// How many observations the reference set holds.
+        #[arg(long, default_value_t = 10_000)]
+        sample_steps: usize,
+        /// The first episode's seed of the reference rollouts.
+        #[arg(long, default_value_t = 0)]
+        sample_seed: u64,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -198,12 +240,12 @@ fn scenario(name: &str) -> Result<WorkcellConfig> {
 }
 
 /// `pnp eval --policy FILE`: the saved actor-critic's mean action, on one libtorch thread.
-fn evaluate_policy_file(path: &std::path::Path, layout: Option<&str>, mut cfg: WorkcellConfig, episodes: u64, seed: u64, bar: &ProgressBar) -> Result<EvalReport> {
+fn evaluate_policy_file(path: &std::path::Path, layout: Option<&str>, mut cfg: WorkcellConfig, episodes: u64, seed: u64, progress: impl FnMut(u64, &Tally)) -> Result<EvalReport> {
     let (net, obs_layout) = load_policy_file(path, layout)?;
     cfg.task.obs_layout = obs_layout.name.clone();
     cfg.validate().context("the evaluation's workcell config")?;
     let d = obs_layout.dim() as i64;
-    Ok(pnp_actor::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, |obs| policy_mean(&net, obs, d), |done, _| bar.set_position(done))?)
+    Ok(pnp_actor::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, |obs| policy_mean(&net, obs, d), progress)?)
 }
 
 /// A saved actor-critic and the layout it is fed: `layout`, or the one it was trained on.
@@ -289,23 +331,60 @@ fn run(cli: Cli) -> Result<()> {
         Command::Discriminator(a) => roles::discriminator(a)?,
         Command::Actor(a) => roles::actor(a)?,
         Command::Ctl(a) => roles::ctl(a)?,
-        Command::Eval { policy, layout, action_mode, scenario: s, episodes, seed, json } => {
+        Command::Eval { policy, layout, action_mode, scenario: s, episodes, seed, json, episodes_out } => {
             let episodes = positive("episodes", episodes)?;
             let seed = seed_arg(seed)?;
             let mut cfg = scenario(&s)?;
             set_action_mode(&mut cfg, action_mode.as_deref())?;
             let bar = progress_bar(episodes, &format!("eval {policy} {s}"));
+            let mut outcomes = Vec::new();
+            let mut progress = |done: u64, t: &Tally| {
+                bar.set_position(done);
+                outcomes.extend(t.outcomes.last().copied());
+            };
             let report = match policy.as_str() {
                 "expert" | "expert-sensing" | "expert-vision" => {
                     let expert = match policy.as_str() {
                         "expert" => pnp_actor::expert::ExpertConfig::default(),
                         p => pnp_actor::expert::ExpertConfig::sensing(p == "expert-vision"),
                     };
-                    pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, |done, _| bar.set_position(done))?
+                    pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, &mut progress)?
                 }
                 // The zero action: in residual mode, the base expert alone (the residual's
                 // starting point).
-                "zero" => pnp_actor::eval::evaluate_policy(cfg, "zero", episodes, seed, |_| vec![0.0; pnp_actor::task::ACT_DIM], |done, _| bar.set_position(done))?,
+                "zero" => pnp_actor::eval::evaluate_policy(cfg, "zero", episodes, seed, |_| vec![0.0; pnp_actor::task::ACT_DIM], &mut progress)?,
+                file if onnx::is_onnx(std::path::Path::new(file)) => {
+                    let mut p = onnx::OnnxPolicy::load(std::path::Path::new(file))?;
+                    if let Some(l) = &layout
+                        && *l != p.layout
+                    {
+                        bail!("--layout {l}: {file} takes `{}` (an ONNX policy is fed the layout it was exported for)", p.layout);
+                    }
+                    if action_mode.is_none() {
+                        eprintln!("eval: action mode `{}` from the metadata of {file}", p.action_mode);
+                        set_action_mode(&mut cfg, Some(&p.action_mode.clone()))?;
+                    }
+                    cfg.task.obs_layout = p.layout.clone();
+                    cfg.validate().context("the evaluation's workcell config")?;
+                    let mut failed = None;
+                    let report = pnp_actor::eval::evaluate_policy(
+                        cfg,
+                        file,
+                        episodes,
+                        seed,
+                        |obs| {
+                            p.act(obs).unwrap_or_else(|e| {
+                                failed.get_or_insert(e);
+                                vec![0.0; pnp_actor::task::ACT_DIM]
+                            })
+                        },
+                        &mut progress,
+                    )?;
+                    if let Some(e) = failed {
+                        return Err(e.context(format!("running {file}")));
+                    }
+                    report
+                }
                 file => {
                     let path = std::path::Path::new(file);
                     if action_mode.is_none()
@@ -314,14 +393,41 @@ fn run(cli: Cli) -> Result<()> {
                         eprintln!("eval: action mode `{mode}` from {from}");
                         set_action_mode(&mut cfg, Some(&mode))?;
                     }
-                    evaluate_policy_file(path, layout.as_deref(), cfg, episodes, seed, &bar)?
+                    evaluate_policy_file(path, layout.as_deref(), cfg, episodes, seed, &mut progress)?
                 }
             };
             bar.finish_and_clear();
+            if let Some(out) = episodes_out {
+                let mut lines = String::new();
+                for (i, o) in outcomes.iter().enumerate() {
+                    let mut v = serde_json::to_value(o)?;
+                    v["seed"] = seed.wrapping_add(i as u64).into();
+                    lines.push_str(&serde_json::to_string(&v)?);
+                    lines.push('\n');
+                }
+                pnp_common::atomic_file::write_atomic(&out, lines.as_bytes()).with_context(|| format!("--episodes-out {}", out.display()))?;
+            }
             if json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {
                 print_eval_table(&report);
+            }
+        }
+        Command::Export { what: ExportWhat::Onnx { policy, scenario: s, out, samples, sample_steps, sample_seed, json } } => {
+            let cell = scenario(&s)?;
+            let done = onnx::export(&policy, &cell, &out)?;
+            if let Some(path) = samples {
+                let bytes = onnx::record_samples(&policy, &cell, positive("sample-steps", sample_steps as i64)? as usize, sample_seed)?;
+                pnp_common::atomic_file::write_atomic(&path, &bytes).with_context(|| format!("--samples {}", path.display()))?;
+                eprintln!("wrote {} observations with pnp's actions to {}", sample_steps, path.display());
+            }
+            if json {
+                println!("{}", serde_json::to_string(&done)?);
+            } else {
+                println!(
+                    "wrote {} ({} bytes): {} raw `{}` features in (trained on `{}`), hidden {:?}, action mode {}",
+                    done.out, done.bytes, done.obs_dim, done.input_layout, done.trained_layout, done.hidden, done.action_mode
+                );
             }
         }
         Command::Demos { phase, scenario: s, episodes, seed, layout, out } => {

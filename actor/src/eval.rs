@@ -47,6 +47,15 @@ pub struct EvalReport {
     pub wall_s: f64,
 }
 
+/// How one episode ended.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct EpisodeOutcome {
+    pub picked: bool,
+    pub placed: bool,
+    pub seated: bool,
+    pub steps: u32,
+}
+
 /// Counts outcomes over episodes.
 #[derive(Debug, Default, Clone)]
 pub struct Tally {
@@ -60,6 +69,8 @@ pub struct Tally {
     pub grip_failures: u64,
     pub jerk_sum_m_s3: f64,
     pub jerk_terms: u64,
+    /// Each episode's outcome, in order (episode i ran with the evaluation's seed + i).
+    pub outcomes: Vec<EpisodeOutcome>,
 }
 
 impl Tally {
@@ -77,6 +88,7 @@ impl Tally {
         self.grip_failures += info.grip_failures as u64;
         self.jerk_sum_m_s3 += info.jerk_sum_m_s3;
         self.jerk_terms += info.jerk_terms as u64;
+        self.outcomes.push(EpisodeOutcome { picked: info.picked, placed: info.placed, seated, steps: info.episode_steps as u32 });
     }
 
     pub fn report(&self, policy: &str, scenario: &str, seed: u64, wall_s: f64) -> EvalReport {

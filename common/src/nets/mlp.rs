@@ -142,6 +142,11 @@ impl Mlp {
         Self { arch: self.arch.clone(), layers: self.layers.iter().map(shallow_clone_linear).collect() }
     }
 
+    /// The linear layers in order (the activation follows each hidden one), for export.
+    pub fn layers(&self) -> &[nn::Linear] {
+        &self.layers
+    }
+
     /// shape: `[batch, in_dim] -> [batch, output_dim]`.
     pub fn forward(&self, xs: &Tensor) -> Tensor {
         let n_hidden = self.arch.hidden.len();
