@@ -22,6 +22,11 @@ fn status_error(what: &str, s: tonic::Status) -> anyhow::Error {
     anyhow::anyhow!("{what}: {} ({:?})", s.message(), s.code())
 }
 
+/// How long a unary call may wait for its answer: the server answers in milliseconds, so past
+/// this it is stuck, and the caller (`pnp train`'s supervision, a script) gets an error rather
+/// than a wait without end. A watch stream is not bounded by it.
+pub const CALL_TIMEOUT: Duration = Duration::from_secs(30);
+
 impl Ctl {
     pub fn connect(url: &str, token: Option<String>) -> anyhow::Result<Ctl> {
         Self::connect_tls(url, token, None)
@@ -50,6 +55,15 @@ impl Ctl {
         ControlServiceClient::new(self.channel.clone())
     }
 
+    /// Runs one unary call to its answer, at most [`CALL_TIMEOUT`].
+    fn call<T>(&self, what: &str, fut: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>) -> anyhow::Result<T> {
+        // The timer is made inside the runtime (it needs its clock).
+        match self.rt.block_on(async { tokio::time::timeout(CALL_TIMEOUT, fut).await }) {
+            Ok(r) => Ok(r.map_err(|s| status_error(what, s))?.into_inner()),
+            Err(_) => bail!("{what}: no answer from the server within {} s", CALL_TIMEOUT.as_secs()),
+        }
+    }
+
     /// Starts a run from a spec: a preset name (`default`, `small`, `thesis`) or a `.toml` / `.json` file.
     pub fn start(&self, spec: &str) -> anyhow::Result<pb::Run> {
         // Presets are sent as JSON; a file goes as it is, so the server's validation speaks.
@@ -62,24 +76,22 @@ impl Ctl {
             }
         };
         let msg = pb::StartRunRequest { protocol_version: PROTOCOL_VERSION, spec: text, format: format as i32, name: String::new() };
-        let r = self.rt.block_on(self.client().start_run(self.req(msg))).map_err(|s| status_error("start", s))?;
-        r.into_inner().run.context("the server sent no run")
+        self.call("start", self.client().start_run(self.req(msg)))?.run.context("the server sent no run")
     }
 
     pub fn stop(&self, run_id: &str) -> anyhow::Result<pb::Run> {
         let msg = pb::StopRunRequest { protocol_version: PROTOCOL_VERSION, run_id: run_id.into() };
-        let r = self.rt.block_on(self.client().stop_run(self.req(msg))).map_err(|s| status_error("stop", s))?;
-        r.into_inner().run.context("the server sent no run")
+        self.call("stop", self.client().stop_run(self.req(msg)))?.run.context("the server sent no run")
     }
 
     pub fn status(&self, run_id: &str) -> anyhow::Result<pb::Run> {
         let msg = pb::GetRunRequest { protocol_version: PROTOCOL_VERSION, run_id: run_id.into() };
-        Ok(self.rt.block_on(self.client().get_run(self.req(msg))).map_err(|s| status_error("status", s))?.into_inner())
+        self.call("status", self.client().get_run(self.req(msg)))
     }
 
     pub fn list(&self) -> anyhow::Result<Vec<pb::Run>> {
         let msg = pb::ListRunsRequest { protocol_version: PROTOCOL_VERSION, limit: 0 };
-        Ok(self.rt.block_on(self.client().list_runs(self.req(msg))).map_err(|s| status_error("list", s))?.into_inner().runs)
+        Ok(self.call("list", self.client().list_runs(self.req(msg)))?.runs)
     }
 
     /// Streams a run's events to `on_event` until the run reaches a final status; returns it.
@@ -102,8 +114,7 @@ impl Ctl {
     /// The standard gRPC health check of the server (empty service name: the whole server).
     pub fn health(&self) -> anyhow::Result<()> {
         let mut client = tonic_health::pb::health_client::HealthClient::new(self.channel.clone());
-        let r = self.rt.block_on(client.check(tonic_health::pb::HealthCheckRequest { service: String::new() })).map_err(|s| status_error("health", s))?;
-        let status = r.into_inner().status;
+        let status = self.call("health", client.check(tonic_health::pb::HealthCheckRequest { service: String::new() }))?.status;
         if status != tonic_health::pb::health_check_response::ServingStatus::Serving as i32 {
             bail!("not serving (status {status})");
         }

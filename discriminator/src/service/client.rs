@@ -20,6 +20,11 @@ use pnp_proto::{LayoutHash, WeightBlobView, WeightExpect, MAX_GRPC_MESSAGE_BYTES
 /// How long [`DiscClient::connect`] keeps trying.
 pub const CONNECT_PATIENCE: Duration = Duration::from_secs(30);
 
+/// The longest any one call may take (a discriminator update at the thesis's sizes takes
+/// seconds): past it the call fails with `Cancelled` instead of waiting on a stuck server for
+/// ever.
+pub const CALL_TIMEOUT: Duration = Duration::from_secs(600);
+
 /// A refused or failed call: the RPC, the gRPC code and the server's message.
 #[derive(Debug, Clone, thiserror::Error)]
 #[error("discriminator {rpc}: {code:?}: {message}")]
@@ -89,7 +94,8 @@ impl DiscClient {
             .initial_stream_window_size(HTTP2_WINDOW_BYTES)
             .initial_connection_window_size(HTTP2_WINDOW_BYTES)
             .tcp_nodelay(true)
-            .connect_timeout(Duration::from_secs(5));
+            .connect_timeout(Duration::from_secs(5))
+            .timeout(CALL_TIMEOUT);
         let deadline = Instant::now() + CONNECT_PATIENCE;
         let mut backoff = Duration::from_millis(50);
         let channel = loop {
