@@ -211,7 +211,7 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
     let p = policy(3, 1);
     let chunks: Vec<RolloutChunk> = (0..3).map(|i| chunk(&p, i)).collect();
     let encoded: Vec<Vec<u8>> = chunks.iter().map(|c| c.encode().unwrap()).collect();
-    let pushed = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &encoded).unwrap();
+    let pushed = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &encoded, 0).unwrap();
     assert_eq!((pushed.chunks_accepted, pushed.transitions_accepted, pushed.refused, pushed.replay_size, pushed.reward_net_version), (3, 3 * T as u64, 0, 60, 0), "72 pushed into a replay of capacity 60");
     assert_eq!(pushed.rewards.len(), 3 * T);
 
@@ -227,7 +227,7 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
 
     // The generator after its update: another policy for the discriminator's log pi.
     let p2 = policy(4, 2);
-    let trained = c.train(RUN, AirlPhaseKind::Pick, &p2.blob).unwrap();
+    let trained = c.train(RUN, AirlPhaseKind::Pick, &p2.blob, 0).unwrap();
     assert_eq!((trained.version, trained.replay_size), (1, 60));
     let lp2 = |o: &[f32], a: &[f32]| p2.log_prob(o, a);
     let mut stats = Default::default();
@@ -283,7 +283,7 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
     let mut stream = rt.block_on(raw_client.watch_reward_net(req)).unwrap().into_inner();
     let first = rt.block_on(async { tokio::time::timeout(Duration::from_secs(10), stream.message()).await }).unwrap().unwrap().unwrap();
     assert_eq!((first.version, first.kind), (1, pb::NetKind::RewardPick as i32));
-    assert_eq!(c.train(RUN, AirlPhaseKind::Pick, &p2.blob).unwrap().version, 2);
+    assert_eq!(c.train(RUN, AirlPhaseKind::Pick, &p2.blob, 0).unwrap().version, 2);
     let second = rt.block_on(async { tokio::time::timeout(Duration::from_secs(10), stream.message()).await }).unwrap().unwrap().unwrap();
     assert_eq!(second.version, 2);
     assert_eq!(c.reward_net(RUN, AirlPhaseKind::Pick).unwrap().unwrap().0, 2);
@@ -305,9 +305,9 @@ fn two_rounds(c: &mut DiscClient, run: &str) -> Vec<BTreeMap<String, f64>> {
     for round in 0..2u64 {
         let p = policy(10 + round, round + 1);
         let chunks: Vec<Vec<u8>> = (0..2).map(|i| chunk(&p, 10 * round + i).encode().unwrap()).collect();
-        let pushed = c.push_samples(run, AirlPhaseKind::Pick, &p.blob, &chunks).unwrap();
+        let pushed = c.push_samples(run, AirlPhaseKind::Pick, &p.blob, &chunks, 0).unwrap();
         assert_eq!(pushed.refused, 0);
-        let trained = c.train(run, AirlPhaseKind::Pick, &policy(20 + round, round + 1).blob).unwrap();
+        let trained = c.train(run, AirlPhaseKind::Pick, &policy(20 + round, round + 1).blob, 0).unwrap();
         assert_eq!(trained.version, round + 1);
         stats.push(trained.stats);
     }
@@ -315,7 +315,7 @@ fn two_rounds(c: &mut DiscClient, run: &str) -> Vec<BTreeMap<String, f64>> {
 }
 
 fn third_train(c: &mut DiscClient, run: &str) -> (u64, BTreeMap<String, f64>) {
-    let t = c.train(run, AirlPhaseKind::Pick, &policy(30, 3).blob).unwrap();
+    let t = c.train(run, AirlPhaseKind::Pick, &policy(30, 3).blob, 0).unwrap();
     (t.version, t.stats)
 }
 
@@ -324,6 +324,58 @@ fn same_stats(a: &BTreeMap<String, f64>, b: &BTreeMap<String, f64>) {
     for (k, v) in a {
         assert_eq!(v.to_bits(), b[k].to_bits(), "stat {k}: {v} vs {}", b[k]);
     }
+}
+
+/// A round retried because its answer was lost is done once: a repeated push adds nothing and
+/// gets the same rewards, a repeated training trains nothing and gets the same answer, also
+/// from a restarted service (the round is in the checkpoint); the next round goes on as in an
+/// uninterrupted run.
+#[test]
+fn a_retried_round_is_done_once() {
+    // Reference: two rounds and a third training, each call once.
+    let dir_a = tempfile::tempdir().unwrap();
+    let server = start(dir_a.path(), None);
+    let mut c = client(&server, None);
+    open(&mut c, RUN);
+    let rounds = two_rounds(&mut c, RUN);
+    let (_, stats3) = third_train(&mut c, RUN);
+    drop(c);
+    server.shutdown();
+
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(dir.path(), None);
+    let mut c = client(&server, None);
+    open(&mut c, RUN);
+    for round in 0..2u64 {
+        let p = policy(10 + round, round + 1);
+        let chunks: Vec<Vec<u8>> = (0..2).map(|i| chunk(&p, 10 * round + i).encode().unwrap()).collect();
+        let pushed = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &chunks, 100 + round).unwrap();
+        let again = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &chunks, 100 + round).unwrap();
+        assert_eq!(again.replay_size, pushed.replay_size, "a repeated push adds nothing");
+        assert_eq!(bits(&again.rewards), bits(&pushed.rewards));
+        let next = policy(20 + round, round + 1);
+        let trained = c.train(RUN, AirlPhaseKind::Pick, &next.blob, 200 + round).unwrap();
+        let again = c.train(RUN, AirlPhaseKind::Pick, &next.blob, 200 + round).unwrap();
+        assert_eq!((trained.version, again.version), (round + 1, round + 1), "a repeated training trains nothing");
+        same_stats(&trained.stats, &again.stats);
+        same_stats(&trained.stats, &rounds[round as usize]);
+    }
+    assert_eq!(ckpt_names(&dir.path().join(RUN).join("pick")), ["airl-000001.ckpt", "airl-000002.ckpt"]);
+    drop(c);
+    server.shutdown();
+
+    // The service restarted after round 2's training; the learner, not having its answer, asks again.
+    let server = start(dir.path(), None);
+    let mut c = client(&server, None);
+    open(&mut c, RUN);
+    let again = c.train(RUN, AirlPhaseKind::Pick, &policy(21, 2).blob, 201).unwrap();
+    assert_eq!(again.version, 2, "the checkpoint holds round 201: nothing trained");
+    assert!(again.stats.is_empty(), "the stats of a training before the restart are not kept");
+    let t = c.train(RUN, AirlPhaseKind::Pick, &policy(30, 3).blob, 202).unwrap();
+    assert_eq!(t.version, 3);
+    same_stats(&t.stats, &stats3);
+    drop(c);
+    server.shutdown();
 }
 
 /// A restarted service resumes a phase exactly: version, replay buffer, optimizer and random
@@ -355,7 +407,7 @@ fn restart_resumes_exactly_and_survives_a_damaged_checkpoint() {
 
     let server = start(dir_b.path(), None);
     let mut c = client(&server, None);
-    assert!(c.train(RUN, AirlPhaseKind::Pick, &policy(30, 3).blob).is_err(), "a phase must be opened after a restart");
+    assert!(c.train(RUN, AirlPhaseKind::Pick, &policy(30, 3).blob, 0).is_err(), "a phase must be opened after a restart");
     let info = open(&mut c, RUN);
     assert_eq!((info.resumed, info.reward_net_version, info.replay_size), (true, 2, 60), "the replay buffer (capacity 60) of the last training");
     assert_eq!(c.reward_net(RUN, AirlPhaseKind::Pick).unwrap().unwrap().0, 2, "the resumed reward net is published");
@@ -394,8 +446,8 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     open(&mut c, RUN);
     let p = policy(3, 1);
     let good: Vec<Vec<u8>> = (0..2).map(|i| chunk(&p, i).encode().unwrap()).collect();
-    c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &good).unwrap();
-    c.train(RUN, AirlPhaseKind::Pick, &p.blob).unwrap();
+    c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &good, 0).unwrap();
+    c.train(RUN, AirlPhaseKind::Pick, &p.blob, 0).unwrap();
     let phase_dir = dir.path().join(RUN).join("pick");
     let before = phase_files(&phase_dir);
     assert_eq!(before.keys().collect::<Vec<_>>(), ["airl-000001.ckpt", "demos.safetensors"]);
@@ -462,10 +514,10 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
 
     // Unknown run, phase not open.
     for (run, phase) in [("000009-nobody", AirlPhaseKind::Pick), (RUN, AirlPhaseKind::Place)] {
-        let e = c.train(run, phase, &p.blob).unwrap_err();
+        let e = c.train(run, phase, &p.blob, 0).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
         assert!(e.to_string().contains("not open"), "{e:#}");
-        let e = c.push_samples(run, phase, &p.blob, &good).unwrap_err();
+        let e = c.push_samples(run, phase, &p.blob, &good, 0).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
         let e = c.reward_net(run, phase).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
@@ -473,7 +525,7 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     // Too few generator samples to train; no reward net yet.
     let run_d = "000004-fresh";
     open(&mut c, run_d);
-    let e = c.train(run_d, AirlPhaseKind::Pick, &p.blob).unwrap_err();
+    let e = c.train(run_d, AirlPhaseKind::Pick, &p.blob, 0).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
     assert!(e.to_string().contains("fewer than"), "{e:#}");
     assert!(c.reward_net(run_d, AirlPhaseKind::Pick).unwrap().is_none());
@@ -483,9 +535,9 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
         let v = WeightBlobView::decode(&p.blob, &WeightExpect::new(NetKind::Policy, layout_hash())).unwrap();
         weights::encode(NetKind::Policy, other, 1, v.payload).unwrap()
     };
-    let e = c.push_samples(RUN, AirlPhaseKind::Pick, &wrong_policy, &good).unwrap_err();
+    let e = c.push_samples(RUN, AirlPhaseKind::Pick, &wrong_policy, &good, 0).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
-    let e = c.train(RUN, AirlPhaseKind::Pick, &b"not a blob"[..]).unwrap_err();
+    let e = c.train(RUN, AirlPhaseKind::Pick, &b"not a blob"[..], 0).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::InvalidArgument, "{e:#}");
 
     // NaN chunks: one with its checksum left alone (refused by the checksum), one resealed
@@ -497,7 +549,7 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     reseal(&mut nan_sealed);
     assert!(RolloutChunk::decode(&nan_sealed, &ChunkExpect::new(layout_hash(), OBS as u16, ACT as u16)).is_err());
     let replay_before = c.open_phase(RUN, AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos).unwrap().replay_size;
-    let r = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &[good[0].clone(), nan, nan_sealed, good[1].clone()]).unwrap();
+    let r = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &[good[0].clone(), nan, nan_sealed, good[1].clone()], 0).unwrap();
     assert_eq!((r.chunks_accepted, r.refused, r.rewards.len()), (2, 2, 2 * T));
     assert!(r.first_error.contains("message 1") && r.first_error.contains("checksum"), "{}", r.first_error);
     assert_eq!(r.replay_size, (replay_before + 2 * T as u64).min(60));

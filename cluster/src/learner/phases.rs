@@ -583,7 +583,10 @@ impl Rewards for AirlRewards {
     fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
         let encoded = chunks.iter().map(|c| c.encode()).collect::<Result<Vec<_>, _>>()?;
         let kind = self.kind;
-        let r = self.call(ctx, "pushing generator samples", |d| d.push_samples(ctx.run_id, kind, policy_blob, &encoded))?;
+        // The round's id is the version of the blob it carries: unique within the phase and
+        // this learner attempt, so a retry whose answer was lost is not counted twice.
+        let round = ctx.policy_version;
+        let r = self.call(ctx, "pushing generator samples", |d| d.push_samples(ctx.run_id, kind, policy_blob, &encoded, round))?;
         if r.refused > 0 {
             bail!("the discriminator refused {} of {} chunks", r.refused, chunks.len());
         }
@@ -596,7 +599,8 @@ impl Rewards for AirlRewards {
 
     fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>> {
         let kind = self.kind;
-        let r = self.call(ctx, "training the discriminator", |d| d.train(ctx.run_id, kind, policy_blob))?;
+        let round = ctx.policy_version;
+        let r = self.call(ctx, "training the discriminator", |d| d.train(ctx.run_id, kind, policy_blob, round))?;
         self.reward_net_version = r.version;
         let mut out: Vec<(String, f64)> = r.stats.into_iter().map(|(k, v)| (format!("disc/{k}"), v)).collect();
         out.push(("reward_net_version".into(), r.version as f64));

@@ -313,11 +313,12 @@ impl DiscriminatorService for Svc {
             take(index, &msg.chunk);
         }
         let n_chunks = chunks.len() as u64;
+        let round = first.round;
         let out = on_phase(cell, &run_id, phase, move |s, _| {
             if s.chunk_expect() != expect {
                 return Err(Refusal::precondition("the phase was reopened with another layout while the push was read"));
             }
-            s.push(&policy, &chunks)
+            s.push(&policy, &chunks, round)
         })
         .await?;
         counters.pushes.fetch_add(1, Ordering::Relaxed);
@@ -340,22 +341,24 @@ impl DiscriminatorService for Svc {
         check_protocol(r.protocol_version)?;
         let phase = check_phase(r.phase)?;
         let cell = self.shared.cell(&r.run_id, phase)?;
-        let blob = r.policy_blob;
+        let (blob, round) = (r.policy_blob, r.round);
         let (out, n_updates) = on_phase(cell, &r.run_id, phase, move |s, cell| {
             let policy = s.load_policy(&blob)?;
-            let out = s.train(&policy)?;
+            let out = s.train(&policy, round)?;
             cell.publish(s);
             Ok((out, s.airl.config.n_disc_updates_per_round as u64))
         })
         .await?;
-        tracing::info!(run_id = %r.run_id, phase = phase.as_str(), version = out.reward_net_version, disc_loss = out.stats.disc_loss, disc_acc = out.stats.disc_acc, "discriminator trained");
+        if let Some(st) = &out.stats {
+            tracing::info!(run_id = %r.run_id, phase = phase.as_str(), version = out.reward_net_version, disc_loss = st.disc_loss, disc_acc = st.disc_acc, "discriminator trained");
+        }
         let counters = &self.shared.counters;
         counters.trainings.fetch_add(1, Ordering::Relaxed);
         counters.updates.fetch_add(n_updates, Ordering::Relaxed);
         Ok(Response::new(pb::TrainDiscriminatorResponse {
             reward_net_version: out.reward_net_version,
             replay_size: out.replay_size,
-            stats: disc_stats_map(&out.stats).into_iter().collect(),
+            stats: out.stats.as_ref().map(disc_stats_map).unwrap_or_default().into_iter().collect(),
         }))
     }
 

@@ -32,6 +32,8 @@ pub const CHECKPOINTS_KEPT: usize = 2;
 /// The extra checkpoint tensor holding the reward-net version (i64, shape `[1]`), covered by
 /// the checkpoint's checksum.
 const VERSION_TENSOR: &str = "service/reward_net_version";
+/// The learner's round id of the training a checkpoint holds (absent in older checkpoints).
+const ROUND_TENSOR: &str = "service/round";
 
 /// What kind of refusal, i.e. which gRPC code the server answers with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -205,8 +207,9 @@ pub struct PushOutcome {
 pub struct TrainOutcome {
     pub reward_net_version: u64,
     pub replay_size: u64,
-    /// The last update's diagnostics.
-    pub stats: DiscStats,
+    /// The last update's diagnostics; `None` when a repeated round was answered from a
+    /// checkpoint a restarted service resumed from (the stats were not kept).
+    pub stats: Option<DiscStats>,
     pub checkpoint: PathBuf,
 }
 
@@ -305,6 +308,10 @@ pub struct PhaseState {
     /// Set when a failed call left the in-memory state behind the last checkpoint; the server
     /// then closes the phase (a reopen resumes from the checkpoint).
     broken: Option<String>,
+    /// The last push's round and answer, and the last training's: a call repeating the round
+    /// (a retry whose answer was lost) is answered again without being done twice.
+    last_push: Option<(u64, PushOutcome)>,
+    last_train: Option<(u64, TrainOutcome)>,
 }
 
 impl PhaseState {
@@ -344,11 +351,13 @@ impl PhaseState {
         }
         let dir = phase_dir(state_dir, &req.run_id, req.phase);
         let checkpoints = list_checkpoints(&dir).map_err(|e| Refusal::internal(format!("listing checkpoints in {}: {e}", dir.display())))?;
+        let mut trained_round = None;
         let (airl, version, resumed) = if checkpoints.is_empty() {
             let airl = Airl::new(config, vec![(key.to_string(), expert)], req.seed, device).map_err(|e| Refusal::invalid(format!("{e:#}")))?;
             (airl, 0, false)
         } else {
-            let (airl, version) = resume(&dir, &checkpoints, &layout, key, &expert, device)?;
+            let (airl, version, round) = resume(&dir, &checkpoints, &layout, key, &expert, device)?;
+            trained_round = round;
             if airl.config != config {
                 return Err(Refusal::precondition(format!(
                     "phase `{key}` of run `{}`: the checkpoint (reward net v{version}) was trained with AIRL settings {}, the request asks for {}",
@@ -376,7 +385,13 @@ impl PhaseState {
             reward_blob: None,
             demos_sha256: sha256_hex(&req.demos),
             broken: None,
+            last_push: None,
+            last_train: None,
         };
+        if let Some(round) = trained_round {
+            let checkpoint = state.dir.join(checkpoint_name(version));
+            state.last_train = Some((round, TrainOutcome { reward_net_version: version, replay_size: state.replay_size(), stats: None, checkpoint }));
+        }
         if version > 0 {
             state.reward_blob = Some(state.encode_reward_blob()?);
         }
@@ -457,7 +472,16 @@ impl PhaseState {
 
     /// Labels each chunk's transitions with the generator reward under the current
     /// discriminator, then adds them to the replay buffer, chunk by chunk.
-    pub fn push(&mut self, policy: &LoadedActorCritic, chunks: &[RolloutChunk]) -> Result<PushOutcome, Refusal> {
+    /// `round` (0: none): a push repeating the last push's round adds nothing and gets its
+    /// answer.
+    pub fn push(&mut self, policy: &LoadedActorCritic, chunks: &[RolloutChunk], round: u64) -> Result<PushOutcome, Refusal> {
+        if let Some((r, out)) = &self.last_push
+            && round != 0
+            && *r == round
+        {
+            tracing::info!(run_id = %self.run_id, phase = self.phase.as_str(), round, "a repeated push: answered again, nothing added");
+            return Ok(out.clone());
+        }
         let key = self.phase.as_str();
         let lp = |o: &[f32], a: &[f32]| policy_log_prob(policy, o, a);
         let mut rewards = Vec::with_capacity(chunks.iter().map(RolloutChunk::t_steps).sum());
@@ -475,13 +499,24 @@ impl PhaseState {
                 }
             }
         }
-        Ok(PushOutcome { transitions: rewards.len() as u64, rewards, replay_size: self.replay_size(), reward_net_version: self.reward_net_version })
+        let out = PushOutcome { transitions: rewards.len() as u64, rewards, replay_size: self.replay_size(), reward_net_version: self.reward_net_version };
+        self.last_push = (round != 0).then(|| (round, out.clone()));
+        Ok(out)
     }
 
     /// `n_disc_updates_per_round` discriminator updates, then a checkpoint of the next version
     /// (written once, atomically; the older ones beyond [`CHECKPOINTS_KEPT`] deleted) and the
     /// next reward-net blob.
-    pub fn train(&mut self, policy: &LoadedActorCritic) -> Result<TrainOutcome, Refusal> {
+    /// `round` (0: none): a call repeating the last training's round (also one a checkpoint
+    /// holds, after a restart) trains nothing and gets its answer.
+    pub fn train(&mut self, policy: &LoadedActorCritic, round: u64) -> Result<TrainOutcome, Refusal> {
+        if let Some((r, out)) = &self.last_train
+            && round != 0
+            && *r == round
+        {
+            tracing::info!(run_id = %self.run_id, phase = self.phase.as_str(), round, version = out.reward_net_version, "a repeated training round: answered again, nothing trained");
+            return Ok(out.clone());
+        }
         let key = self.phase.as_str().to_string();
         let need = self.airl.config.demo_batch_size as u64;
         let have = self.replay_size();
@@ -500,7 +535,7 @@ impl PhaseState {
             }
         }
         let version = self.reward_net_version + 1;
-        let extra = BTreeMap::from([(VERSION_TENSOR.to_string(), Tensor::from_slice(&[version as i64]))]);
+        let extra = BTreeMap::from([(VERSION_TENSOR.to_string(), Tensor::from_slice(&[version as i64])), (ROUND_TENSOR.to_string(), Tensor::from_slice(&[round as i64]))]);
         let bytes = match self.airl.checkpoint_bytes(&self.layout, extra) {
             Ok(b) => b,
             Err(e) => return Err(self.break_with(format!("phase `{key}`: encoding checkpoint v{version} failed: {e:#}"))),
@@ -519,7 +554,9 @@ impl PhaseState {
             Err(e) => return Err(self.break_with(e.message)),
         }
         self.prune();
-        Ok(TrainOutcome { reward_net_version: version, replay_size: self.replay_size(), stats, checkpoint: path })
+        let out = TrainOutcome { reward_net_version: version, replay_size: self.replay_size(), stats: Some(stats), checkpoint: path };
+        self.last_train = (round != 0).then(|| (round, out.clone()));
+        Ok(out)
     }
 
     /// g, h(s), h(s') and f of each step of a chunk under the current reward net.
@@ -576,7 +613,7 @@ impl PhaseState {
 /// tried. Unusable checkpoints newer than the one used are renamed aside
 /// (`*.ckpt.unusable-<ms>`), so the next version's name stays free (checkpoints are written
 /// once). None usable: refused, naming every file and its error.
-fn resume(dir: &Path, checkpoints: &[(u64, PathBuf)], layout: &ObsLayout, key: &str, expert: &Transitions, device: Device) -> Result<(Airl, u64), Refusal> {
+fn resume(dir: &Path, checkpoints: &[(u64, PathBuf)], layout: &ObsLayout, key: &str, expert: &Transitions, device: Device) -> Result<(Airl, u64, Option<u64>), Refusal> {
     let mut failures: Vec<(PathBuf, String)> = Vec::new();
     for (version, path) in checkpoints.iter().rev() {
         let loaded = std::fs::read(path)
@@ -584,14 +621,15 @@ fn resume(dir: &Path, checkpoints: &[(u64, PathBuf)], layout: &ObsLayout, key: &
             .and_then(|bytes| Airl::load_checkpoint_bytes(path, &bytes, layout, vec![(key.to_string(), expert.clone())], device).map_err(|e| format!("{e:#}")))
             .and_then(|(airl, extra)| {
                 let stored = extra.get(VERSION_TENSOR).map(|t| t.int64_value(&[0]));
+                let round = extra.get(ROUND_TENSOR).map(|t| t.int64_value(&[0]) as u64).filter(|&r| r != 0);
                 match stored {
-                    Some(v) if v == *version as i64 => Ok(airl),
+                    Some(v) if v == *version as i64 => Ok((airl, round)),
                     Some(v) => Err(format!("holds reward net version {v}, its name says {version}")),
                     None => Err(format!("has no `{VERSION_TENSOR}`")),
                 }
             });
         match loaded {
-            Ok(airl) => {
+            Ok((airl, round)) => {
                 for (bad, _) in &failures {
                     let ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis()).unwrap_or(0);
                     let aside = bad.with_extension(format!("ckpt.unusable-{ms}"));
@@ -600,7 +638,7 @@ fn resume(dir: &Path, checkpoints: &[(u64, PathBuf)], layout: &ObsLayout, key: &
                     }
                 }
                 tracing::info!(path = %path.display(), version, "resumed AIRL phase from checkpoint");
-                return Ok((airl, *version));
+                return Ok((airl, *version, round));
             }
             Err(why) => {
                 tracing::warn!(path = %path.display(), error = %why, "AIRL checkpoint unusable; trying the previous one");
