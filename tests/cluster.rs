@@ -484,10 +484,10 @@ fn a_killed_discriminator_resumes_and_the_run_goes_on() {
     assert_eq!(status_name(r.status), "completed", "{}", c.logs());
     assert_eq!(phase(&r, "airl-pick").updates, rounds);
     assert!(c.log("learner").contains("reopening"), "the learner never reopened the phase:\n{}", c.logs());
-    // The reward net's version kept counting from the discriminator's checkpoint: one per
-    // round, plus one if the kill fell between a training's checkpoint and its answer (the
-    // learner then trains that round again: TrainDiscriminator is retried, not idempotent).
-    assert!((rounds..=rounds + 1).contains(&r.reward_net_version), "{r:?}");
+    // The reward net's version kept counting from the discriminator's checkpoint, one per
+    // round, also when the kill fell between a training's checkpoint and its answer: the
+    // retried round is in the checkpoint, so it is answered, not trained again.
+    assert_eq!(r.reward_net_version, rounds, "{r:?}");
 }
 
 #[test]
