@@ -111,6 +111,11 @@ pub enum CtlWhat {
         /// Follow it until it ends.
         #[arg(long)]
         watch: bool,
+        /// Override one setting of the spec, `KEY=VALUE` with a dotted key
+        /// (`--set ppo.learning_rate=1e-4 --set seeds.base=3`); checked as strictly as a spec
+        /// file, an unknown key refused with its path (docs/runs.md).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Graceful stop: the update in hand finishes, a checkpoint is written.
     Stop { run: String },
@@ -257,8 +262,8 @@ pub fn actor(a: ActorArgs) -> Result<()> {
 pub fn ctl(a: CtlArgs) -> Result<()> {
     let c = ctl::Ctl::connect_tls(&a.addr, token::load(a.token_file.as_deref())?, a.tls_ca.as_deref())?;
     match a.what {
-        CtlWhat::Start { spec, watch } => {
-            let run = c.start(&spec)?;
+        CtlWhat::Start { spec, watch, set } => {
+            let run = c.start_with(&spec, &set)?;
             println!("{}", run.run_id);
             if watch {
                 let last = c.watch(&run.run_id, |ev| println!("{}", ctl::describe(ev)))?;

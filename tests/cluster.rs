@@ -276,16 +276,26 @@ fn end_to_end(transport: &str) {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut c = Cluster::new(transport);
     c.start_all();
-    // Started through the CLI, as a person would.
+    // Started through the CLI, as a person would, with an override; an unknown key is refused
+    // before anything starts.
     let spec = c.write_spec("tiny", TINY);
-    let out = Command::new(env!("CARGO_BIN_EXE_pnp"))
-        .args(["ctl", "--addr", &format!("http://127.0.0.1:{}", c.control), "--token-file"])
-        .arg(c.dir.path().join("token"))
-        .args(["start", &spec])
-        .output()
-        .unwrap();
+    let ctl_start = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_pnp"))
+            .args(["ctl", "--addr", &format!("http://127.0.0.1:{}", c.control), "--token-file"])
+            .arg(c.dir.path().join("token"))
+            .args(["start", &spec])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let refused = ctl_start(&["--set", "ppo.lr=1"]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--set ppo.lr=1") && err.contains("unknown field `lr`"), "{err}");
+    let out = ctl_start(&["--set", "seeds.base=11"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let run_id = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let stored: serde_json::Value = serde_json::from_slice(&std::fs::read(c.runs().join(&run_id).join("spec.json")).unwrap()).unwrap();
+    assert_eq!(stored["seeds"]["base"], 11, "the run stores the overridden spec: {stored}");
     let mut events = 0;
     let last = c.ctl().watch(&run_id, |_| events += 1).unwrap();
     assert_eq!(status_name(last.status), "completed", "{}\n{}", last.error, c.logs());

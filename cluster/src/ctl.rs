@@ -66,8 +66,16 @@ impl Ctl {
 
     /// Starts a run from a spec: a preset name (`default`, `small`, `thesis`) or a `.toml` / `.json` file.
     pub fn start(&self, spec: &str) -> anyhow::Result<pb::Run> {
-        // Presets are sent as JSON; a file goes as it is, so the server's validation speaks.
+        self.start_with(spec, &[])
+    }
+
+    /// As [`start`](Self::start), with `KEY=VALUE` overrides of the spec
+    /// (`RunSpec::with_overrides`): applied and checked here, the resolved spec sent as JSON.
+    pub fn start_with(&self, spec: &str, sets: &[String]) -> anyhow::Result<pb::Run> {
+        // Presets and overridden specs are sent as JSON; a file goes as it is, so the server's
+        // validation speaks.
         let (text, format) = match spec {
+            _ if !sets.is_empty() => (pnp_common::runspec::RunSpec::load(spec)?.with_overrides(sets, spec)?.to_json(), pb::SpecFormat::Json),
             "small" | "default" | "thesis" => (pnp_common::runspec::RunSpec::load(spec)?.to_json(), pb::SpecFormat::Json),
             _ => {
                 let text = std::fs::read_to_string(spec).with_context(|| format!("reading run spec {spec}"))?;
