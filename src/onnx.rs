@@ -53,10 +53,7 @@ pub struct Exported {
 /// Writes `policy` (a pnp actor-critic file) as ONNX to `out`; `cell` supplies the action
 /// settings recorded in the metadata (the scenario the policy is meant for).
 pub fn export(policy: &Path, cell: &WorkcellConfig, out: &Path) -> Result<Exported> {
-    let bytes = std::fs::read(policy).with_context(|| format!("reading the policy {}", policy.display()))?;
-    let (header, _) = pnp_common::nets::checkpoint::decode_net(policy, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
-    let trained = obs::layout(&header.layout_name).with_context(|| format!("{}: unknown observation layout `{}`", policy.display(), header.layout_name))?;
-    let net = pnp_common::nets::load_actor_critic_bytes(policy, &bytes, &trained, tch::Device::Cpu)?;
+    let Checkpoint { bytes, header, trained, net } = Checkpoint::read(policy)?;
     let features = obs::features(&header.layout_name).expect("a known layout has features");
     let (base, _) = obs::parse_name(&header.layout_name);
     let input = obs::layout(base).expect("the preset of a known layout is known");
@@ -138,6 +135,25 @@ pub fn export(policy: &Path, cell: &WorkcellConfig, out: &Path) -> Result<Export
         hidden: net.arch.pi_hidden.clone(),
         bytes: encoded.len(),
     })
+}
+
+/// A saved actor-critic with what its header says.
+struct Checkpoint {
+    bytes: Vec<u8>,
+    header: pnp_common::nets::checkpoint::NetHeader,
+    /// The layout it was trained on.
+    trained: pnp_common::ObsLayout,
+    net: pnp_common::nets::LoadedActorCritic,
+}
+
+impl Checkpoint {
+    fn read(policy: &Path) -> Result<Checkpoint> {
+        let bytes = std::fs::read(policy).with_context(|| format!("reading the policy {}", policy.display()))?;
+        let (header, _) = pnp_common::nets::checkpoint::decode_net(policy, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
+        let trained = obs::layout(&header.layout_name).with_context(|| format!("{}: unknown observation layout `{}`", policy.display(), header.layout_name))?;
+        let net = pnp_common::nets::load_actor_critic_bytes(policy, &bytes, &trained, tch::Device::Cpu)?;
+        Ok(Checkpoint { bytes, header, trained, net })
+    }
 }
 
 /// The nodes and weights of the graph under construction.
@@ -259,10 +275,7 @@ impl OnnxPolicy {
 /// Returns the safetensors bytes: `obs [steps, D]` (raw features, the graph's input) and
 /// `action [steps, 5]`.
 pub fn record_samples(policy: &Path, cell: &WorkcellConfig, steps: usize, seed: u64) -> Result<Vec<u8>> {
-    let bytes = std::fs::read(policy).with_context(|| format!("reading the policy {}", policy.display()))?;
-    let (header, _) = pnp_common::nets::checkpoint::decode_net(policy, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
-    let trained = obs::layout(&header.layout_name).with_context(|| format!("{}: unknown observation layout `{}`", policy.display(), header.layout_name))?;
-    let net = pnp_common::nets::load_actor_critic_bytes(policy, &bytes, &trained, tch::Device::Cpu)?;
+    let Checkpoint { header, net, .. } = Checkpoint::read(policy)?;
     tch::set_num_threads(1);
     let features = obs::features(&header.layout_name).expect("a known layout has features");
     let mut cfg = cell.clone();
