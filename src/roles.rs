@@ -56,6 +56,10 @@ pub struct LearnerArgs {
     /// PEM private key of --tls-cert.
     #[arg(long, requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
+    /// PEM CA certificate to trust: talk TLS to the discriminator (use an https:// address in
+    /// --discriminator).
+    #[arg(long)]
+    pub discriminator_ca: Option<PathBuf>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -67,6 +71,12 @@ pub struct DiscArgs {
     pub state: PathBuf,
     #[arg(long, default_value = pnp_cluster::DEFAULT_DISCRIMINATOR_ADDR)]
     pub listen: SocketAddr,
+    /// PEM certificate chain: serve TLS (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -193,6 +203,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
         heartbeat_timeout: Duration::from_secs_f64(a.heartbeat_timeout_s.max(0.2)),
         checkpoint_every: a.checkpoint_every,
         tls: a.tls_cert.zip(a.tls_key),
+        discriminator_ca: a.discriminator_ca,
     };
     pnp_cluster::learner::run(&opts, stop_flag()?)
 }
@@ -207,8 +218,12 @@ pub fn discriminator(a: DiscArgs) -> Result<()> {
         state_dir: a.state,
         token,
         device: pnp_common::nets::default_device(),
+        tls: match (&a.tls_cert, &a.tls_key) {
+            (Some(cert), Some(key)) => Some(token::server_tls(cert, key)?),
+            _ => None,
+        },
     })?;
-    tracing::info!(addr = %server.local_addr(), "discriminator service listening");
+    tracing::info!(addr = %server.local_addr(), tls = a.tls_cert.is_some(), "discriminator service listening");
     let _metrics = match a.common.metrics_listen {
         Some(addr) => {
             let m = pnp_telemetry::Metrics::new("discriminator");

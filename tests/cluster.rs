@@ -617,13 +617,16 @@ fn an_async_run_with_two_actors_keeps_the_policy_lag_bounded() {
 }
 
 #[test]
-fn the_control_api_serves_tls_to_clients_that_trust_its_certificate() {
+fn every_service_serves_tls_to_clients_that_trust_its_certificate() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut c = Cluster::new("grpc");
     let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
     let (cert, key) = (c.dir.path().join("cert.pem"), c.dir.path().join("key.pem"));
     std::fs::write(&cert, ck.cert.pem()).unwrap();
     std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    // The discriminator serves TLS as well, and the learner talks to it over TLS.
+    let disc = ["discriminator", "--state", &c.dir.path().join("disc").display().to_string(), "--listen", &format!("127.0.0.1:{}", c.disc), "--tls-cert", &cert.display().to_string(), "--tls-key", &key.display().to_string()].map(String::from);
+    c.discriminator = Some(c.spawn("discriminator", &disc));
     let args = [
         "learner",
         "--runs",
@@ -632,6 +635,10 @@ fn the_control_api_serves_tls_to_clients_that_trust_its_certificate() {
         &format!("127.0.0.1:{}", c.control),
         "--actor-listen",
         &format!("127.0.0.1:{}", c.actor_port),
+        "--discriminator",
+        &format!("https://localhost:{}", c.disc),
+        "--discriminator-ca",
+        &cert.display().to_string(),
         "--tls-cert",
         &cert.display().to_string(),
         "--tls-key",
@@ -660,8 +667,32 @@ fn the_control_api_serves_tls_to_clients_that_trust_its_certificate() {
     let untrusted = Ctl::connect_tls(&url, Some(c.token.clone()), Some(&other_ca)).and_then(|p| p.list().map(|_| ()));
     assert!(untrusted.is_err(), "a client trusting another CA got through");
 
+    // A plain-text client of the discriminator is refused.
+    // (Without the token: over TLS the service answers UNAUTHENTICATED; in plain text it does
+    // not answer at all.)
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let ask = |url: String, tls: bool| {
+        rt.block_on(async {
+            let mut ep = tonic::transport::Endpoint::from_shared(url).unwrap().timeout(Duration::from_secs(5));
+            if tls {
+                let ca = tonic::transport::Certificate::from_pem(std::fs::read(&cert).unwrap());
+                ep = ep.tls_config(tonic::transport::ClientTlsConfig::new().ca_certificate(ca).domain_name("localhost")).unwrap();
+            }
+            let req = pnp_proto::v1::GetRewardNetRequest { protocol_version: pnp_proto::PROTOCOL_VERSION, run_id: "000001-none".into(), ..Default::default() };
+            pnp_proto::v1::discriminator_service_client::DiscriminatorServiceClient::new(ep.connect_lazy()).get_reward_net(req).await.unwrap_err().code()
+        })
+    };
+    let t0 = Instant::now();
+    while ask(format!("https://localhost:{}", c.disc), true) != tonic::Code::Unauthenticated {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the discriminator never answered over TLS:\n{}", c.logs());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let plain = ask(format!("http://127.0.0.1:{}", c.disc), false);
+    assert_ne!(plain, tonic::Code::Unauthenticated, "a plain-text client of the discriminator got an answer");
+
     // The actor service serves TLS too: an actor that trusts the certificate does the work of a
-    // demonstrations run over it.
+    // demonstrations run and two AIRL rounds over it, the learner's rounds with the
+    // discriminator over TLS.
     let actor = [
         "actor",
         "--learner",
@@ -676,9 +707,10 @@ fn the_control_api_serves_tls_to_clients_that_trust_its_certificate() {
     .map(String::from);
     let a = c.spawn("actor-tls", &actor);
     c.actors.push(a);
-    let spec = c.write_spec("demos", "name = \"demos\"\nphases = [\"demos\"]\n[demos]\npick_episodes = 1\nplace_episodes = 1\n");
+    let spec = c.write_spec("long", &long_pick(2));
     let run = ctl.start(&spec).unwrap();
     let last = ctl.watch(&run.run_id, |_| {}).unwrap();
     assert_eq!(status_name(last.status), "completed", "{}\n{}", last.error, c.logs());
     assert!(c.log("actor-tls").contains("assignment"), "{}", c.logs());
+    assert_eq!(last.reward_net_version, 2, "two discriminator trainings over TLS: {last:?}");
 }

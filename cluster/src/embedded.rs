@@ -233,6 +233,7 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
         state_dir: runs_dir.join("discriminator"),
         token: Some(token.clone()),
         device: pnp_common::nets::default_device(),
+        tls: None,
     })?;
     let (control, actor) = (free_port()?, free_port()?);
     let opts = crate::learner::LearnerOptions {
@@ -247,6 +248,7 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
         heartbeat_timeout: Duration::from_secs_f64(crate::learner::DEFAULT_HEARTBEAT_TIMEOUT_S),
         checkpoint_every: crate::learner::DEFAULT_CHECKPOINT_EVERY,
         tls: None,
+        discriminator_ca: None,
     };
     let mut cluster = InProcess { control_url: format!("http://127.0.0.1:{control}"), token: token.clone(), disc: Some(disc), learner: None, actors: Vec::new() };
     let stop = Arc::new(AtomicBool::new(false));

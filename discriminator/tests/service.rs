@@ -161,7 +161,7 @@ fn in_process_airl() -> Airl {
 
 fn start(dir: &Path, token: Option<&str>) -> DiscServer {
     tch::set_num_threads(1);
-    DiscServer::start(DiscServerOptions { listen: "127.0.0.1:0".parse().unwrap(), state_dir: dir.to_path_buf(), token: token.map(String::from), device: Device::Cpu }).unwrap()
+    DiscServer::start(DiscServerOptions { listen: "127.0.0.1:0".parse().unwrap(), state_dir: dir.to_path_buf(), token: token.map(String::from), device: Device::Cpu, tls: None }).unwrap()
 }
 
 fn client(s: &DiscServer, token: Option<&str>) -> DiscClient {

@@ -49,6 +49,9 @@ pub struct LearnerOptions {
     /// PEM certificate chain and key: the control API and the actor service serve TLS
     /// (rustls) with them.
     pub tls: Option<(PathBuf, PathBuf)>,
+    /// A PEM CA certificate: the learner talks TLS to the discriminator (an `https://`
+    /// `discriminator_url`) and trusts this CA.
+    pub discriminator_ca: Option<PathBuf>,
 }
 
 /// Prometheus metrics of the learner.
@@ -193,6 +196,7 @@ fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec
         stop: &stop_asked,
         progress,
         disc_url: &opts.discriminator_url,
+        disc_ca: opts.discriminator_ca.as_deref(),
         token: opts.token.clone(),
         policy_version,
         log,

@@ -57,6 +57,8 @@ pub struct RunCtx<'a> {
     pub stop: &'a dyn Fn() -> bool,
     pub progress: &'a Progress,
     pub disc_url: &'a str,
+    /// The CA to trust for TLS to the discriminator, if it serves TLS.
+    pub disc_ca: Option<&'a Path>,
     pub token: Option<String>,
     /// Run-wide policy version: counts up across phases, so no actor mistakes an old blob.
     pub policy_version: u64,
@@ -638,7 +640,14 @@ fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
         AirlPhaseKind::Place => (Phase::AirlPlace, "demos/place.safetensors", ctx.spec.airl.total_timesteps_place, Start::Holding),
     };
     let demos = ctx.load(Phase::Demos, demo_name)?;
-    let mut disc = DiscClient::connect(ctx.disc_url, ctx.token.clone()).context("connecting to the discriminator service")?;
+    let tls = match ctx.disc_ca {
+        Some(ca) => {
+            let uri: tonic::transport::Uri = ctx.disc_url.parse().with_context(|| format!("discriminator address `{}`", ctx.disc_url))?;
+            Some(crate::token::client_tls(ca, uri.host().unwrap_or("localhost"))?)
+        }
+        None => None,
+    };
+    let mut disc = DiscClient::connect_tls(ctx.disc_url, ctx.token.clone(), tls).context("connecting to the discriminator service")?;
     let seed = ctx.spec.seeds.of(phase);
     let info = retry(ctx, "opening the discriminator phase", || disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, &demos))?;
     tracing::info!(run = ctx.run_id, phase = phase.as_str(), resumed = info.resumed, "discriminator phase open");

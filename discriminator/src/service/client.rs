@@ -88,14 +88,23 @@ impl DiscClient {
     /// Connects to `url` (`http://host:port`), retrying with backoff for up to
     /// [`CONNECT_PATIENCE`] (the service may still be starting).
     pub fn connect(url: &str, token: Option<String>) -> anyhow::Result<DiscClient> {
+        Self::connect_tls(url, token, None)
+    }
+
+    /// As [`connect`](Self::connect), over TLS when `tls` is given (an `https://` URL; the
+    /// server's certificate checked against the CA and the name in `tls`).
+    pub fn connect_tls(url: &str, token: Option<String>, tls: Option<tonic::transport::ClientTlsConfig>) -> anyhow::Result<DiscClient> {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("pnp-disc-client").enable_all().build()?;
-        let endpoint = Endpoint::from_shared(url.to_string())
+        let mut endpoint = Endpoint::from_shared(url.to_string())
             .map_err(|e| anyhow::anyhow!("discriminator URL `{url}`: {e}"))?
             .initial_stream_window_size(HTTP2_WINDOW_BYTES)
             .initial_connection_window_size(HTTP2_WINDOW_BYTES)
             .tcp_nodelay(true)
             .connect_timeout(Duration::from_secs(5))
             .timeout(CALL_TIMEOUT);
+        if let Some(tls) = tls {
+            endpoint = endpoint.tls_config(tls).map_err(|e| anyhow::anyhow!("discriminator TLS settings: {e}"))?;
+        }
         let deadline = Instant::now() + CONNECT_PATIENCE;
         let mut backoff = Duration::from_millis(50);
         let channel = loop {

@@ -59,6 +59,8 @@ pub struct DiscServerOptions {
     pub token: Option<String>,
     /// Where the reward nets live and train.
     pub device: tch::Device,
+    /// Serve TLS with this identity (the learner then connects with `https://` and the CA).
+    pub tls: Option<tonic::transport::ServerTlsConfig>,
 }
 
 /// The service's counters, as plain atomics (see [`DiscServer::stats`] for a snapshot).
@@ -506,7 +508,11 @@ impl DiscServer {
                 s
             });
             let mut stop = stop_rx;
-            let fut = Server::builder()
+            let mut builder = Server::builder();
+            if let Some(tls) = opts.tls {
+                builder = builder.tls_config(tls)?;
+            }
+            let fut = builder
                 .initial_stream_window_size(HTTP2_WINDOW_BYTES)
                 .initial_connection_window_size(HTTP2_WINDOW_BYTES)
                 .tcp_nodelay(true)
