@@ -5,6 +5,11 @@
 use pnp_common::runspec::RunSpec;
 use proptest::prelude::*;
 
+/// The number of cases: `300` in CI, `PNP_PROPTEST_CASES` when set (millions, outside CI).
+fn cases(default: u32) -> u32 {
+    std::env::var("PNP_PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
 fn default_toml() -> String {
     RunSpec::load("default").unwrap().to_toml()
 }
@@ -17,7 +22,7 @@ fn check(text: &str) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 300, failure_persistence: None, rng_seed: prop::test_runner::RngSeed::Fixed(0x5bec), ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(300), failure_persistence: None, rng_seed: prop::test_runner::RngSeed::Fixed(0x5bec), ..ProptestConfig::default() })]
 
     #[test]
     fn any_text_is_a_spec_or_an_error(text in ".{0,400}") {

@@ -7,6 +7,11 @@ use pnp_proto::weights::{self, NetKind, WeightBlobView, WeightExpect};
 use pnp_proto::{ChunkExpect, ChunkMeta, LayoutHash, RolloutChunk, CHUNK_MAGIC, WEIGHT_MAGIC};
 use proptest::prelude::*;
 
+/// The number of cases: `400` in CI, `PNP_PROPTEST_CASES` when set (millions, outside CI).
+fn cases(default: u32) -> u32 {
+    std::env::var("PNP_PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
 const L: LayoutHash = LayoutHash(0x0bad_cafe_f00d_0001);
 const OBS: u16 = 23;
 const ACT: u16 = 5;
@@ -37,7 +42,7 @@ fn damaged(mut bytes: Vec<u8>, edits: &[(usize, u8)]) -> Vec<u8> {
 
 proptest! {
     // A fixed seed: the same cases on every run (a failure reproduces as it is).
-    #![proptest_config(ProptestConfig { cases: 400, failure_persistence: None, rng_seed: prop::test_runner::RngSeed::Fixed(0x5eed_da7a), ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(400), failure_persistence: None, rng_seed: prop::test_runner::RngSeed::Fixed(0x5eed_da7a), ..ProptestConfig::default() })]
 
     #[test]
     fn a_chunk_with_changed_bytes_is_refused(t in 1usize..40, seed in any::<u64>(), edits in prop::collection::vec((any::<usize>(), any::<u8>()), 1..6)) {
