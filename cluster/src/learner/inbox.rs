@@ -5,7 +5,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use pnp_proto::RolloutChunk;
 use pnp_transport::grpc::{GrpcLearner, GrpcOptions};
@@ -13,6 +13,9 @@ use pnp_transport::shm::{ShmLearner, ShmLimits};
 use pnp_transport::{LearnerEnd, StreamSpec, TransportError, TransportStats};
 
 use super::actors::Actors;
+
+/// How often the newest weights go out again while nothing newer comes (see `Inbox::open`).
+const REPUBLISH_EVERY: Duration = Duration::from_secs(1);
 
 pub struct Inbox {
     /// Per transport thread: the newest weight blob it has yet to publish.
@@ -48,18 +51,30 @@ impl Inbox {
         let mut threads = Vec::new();
         // Each end belongs to one thread, which alternates between publishing the newest
         // weights handed to it and waiting (20 ms at most) for a chunk: no lock is held while
-        // it waits, so publishing never queues behind a receive.
+        // it waits, so publishing never queues behind a receive. The newest weights are
+        // published again every REPUBLISH_EVERY: iceoryx2 gives a subscriber that connects
+        // after a publication the history only when the publisher next publishes, so an actor
+        // that registered, then subscribed just after the phase's first weights went out,
+        // waited for them while the learner waited for its chunks (seen once in CI and once
+        // here, `tests/airl_learns.rs`, 14 minutes). Actors ignore a version they have.
         for mut end in ends {
             let slot: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::default();
             outbox.push(Arc::clone(&slot));
             let (tx, stop, refused) = (tx.clone(), Arc::clone(&stop), Arc::clone(&refused));
             threads.push(std::thread::spawn(move || {
+                let mut last: Option<(Arc<Vec<u8>>, Instant)> = None;
                 while !stop.load(Ordering::Relaxed) {
-                    let blob = slot.lock().unwrap().take();
-                    if let Some(blob) = blob {
+                    let fresh = slot.lock().unwrap().take();
+                    let due = match (fresh, &last) {
+                        (Some(b), _) => Some(b),
+                        (None, Some((b, at))) if at.elapsed() >= REPUBLISH_EVERY => Some(Arc::clone(b)),
+                        _ => None,
+                    };
+                    if let Some(blob) = due {
                         if let Err(e) = end.publish_weights(&blob) {
                             tracing::error!(error = %e, "publishing weights");
                         }
+                        last = Some((blob, Instant::now()));
                     }
                     match end.recv_chunk(Duration::from_millis(20)) {
                         Ok(Some(c)) => {
