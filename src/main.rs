@@ -362,7 +362,7 @@ fn run(cli: Cli) -> Result<()> {
                     }
                     if action_mode.is_none() {
                         eprintln!("eval: action mode `{}` from the metadata of {file}", p.action_mode);
-                        set_action_mode(&mut cfg, Some(&p.action_mode.clone()))?;
+                        set_action_mode(&mut cfg, Some(&p.action_mode))?;
                     }
                     cfg.task.obs_layout = p.layout.clone();
                     cfg.validate().context("the evaluation's workcell config")?;

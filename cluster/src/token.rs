@@ -46,6 +46,13 @@ pub fn server_tls(cert: &Path, key: &Path) -> anyhow::Result<tonic::transport::S
     Ok(tonic::transport::ServerTlsConfig::new().identity(identity))
 }
 
+/// TLS settings for a client of `url` that trusts `ca`: the server's name is checked against
+/// the URL's host.
+pub fn client_tls_for(ca: &Path, url: &str) -> anyhow::Result<tonic::transport::ClientTlsConfig> {
+    let uri: tonic::transport::Uri = url.parse().with_context(|| format!("address `{url}`"))?;
+    client_tls(ca, uri.host().unwrap_or("localhost"))
+}
+
 /// A client's TLS settings: trust the CA certificate in `ca` (PEM), and check the server's
 /// name against `domain`.
 pub fn client_tls(ca: &Path, domain: &str) -> anyhow::Result<tonic::transport::ClientTlsConfig> {

@@ -58,9 +58,7 @@ pub struct ActorOptions {
 
 impl ActorOptions {
     fn client_tls(&self) -> anyhow::Result<Option<tonic::transport::ClientTlsConfig>> {
-        let Some(ca) = &self.tls_ca else { return Ok(None) };
-        let uri: tonic::transport::Uri = self.learner_url.parse().with_context(|| format!("learner address `{}`", self.learner_url))?;
-        Ok(Some(crate::token::client_tls(ca, uri.host().unwrap_or("localhost"))?))
+        self.tls_ca.as_deref().map(|ca| crate::token::client_tls_for(ca, &self.learner_url)).transpose()
     }
 }
 

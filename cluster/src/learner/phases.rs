@@ -640,13 +640,7 @@ fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
         AirlPhaseKind::Place => (Phase::AirlPlace, "demos/place.safetensors", ctx.spec.airl.total_timesteps_place, Start::Holding),
     };
     let demos = ctx.load(Phase::Demos, demo_name)?;
-    let tls = match ctx.disc_ca {
-        Some(ca) => {
-            let uri: tonic::transport::Uri = ctx.disc_url.parse().with_context(|| format!("discriminator address `{}`", ctx.disc_url))?;
-            Some(crate::token::client_tls(ca, uri.host().unwrap_or("localhost"))?)
-        }
-        None => None,
-    };
+    let tls = ctx.disc_ca.map(|ca| crate::token::client_tls_for(ca, ctx.disc_url)).transpose()?;
     let mut disc = DiscClient::connect_tls(ctx.disc_url, ctx.token.clone(), tls).context("connecting to the discriminator service")?;
     let seed = ctx.spec.seeds.of(phase);
     let info = retry(ctx, "opening the discriminator phase", || disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, &demos))?;
