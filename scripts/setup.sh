@@ -13,11 +13,13 @@ PNP_VENV="${PNP_VENV:-$PNP_HOME/venv}"
 TORCH_VERSION="2.15.0"          # the libtorch version tch 0.27 expects
 PY_TEST_REQS=(
   "stable-baselines3==2.7.*" "gymnasium" "numpy" "safetensors" "tensorboard" "scipy"
-  "tqdm" "rich" "scikit-learn" "onnx==1.24.*" "onnxruntime==1.32.*"
+  "tqdm" "rich" "scikit-learn" "onnx==1.24.*" "onnxruntime==1.32.*" "pytest"
 )
+MATURIN_VERSION="1.16.*"        # builds pnp_gym (gym/), the workcell as a Python package
 IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
 
 log() { printf '[setup] %s\n' "$*" >&2; }
+PNP_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 
 mkdir -p "$PNP_HOME"
 if [ ! -x "$PNP_VENV/bin/python" ]; then
@@ -38,10 +40,29 @@ if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] 
 fi
 
 if [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; then
-  if ! "$PY" -c "import stable_baselines3, imitation, safetensors, tensorboard, gymnasium, onnx, onnxruntime" 2>/dev/null; then
+  if ! "$PY" -c "import stable_baselines3, imitation, safetensors, tensorboard, gymnasium, onnx, onnxruntime, pytest" 2>/dev/null; then
     log "installing the reference libraries for the parity tests"
     "$PY" -m pip install --quiet --disable-pip-version-check "${PY_TEST_REQS[@]}"
     "$PY" -m pip install --quiet --disable-pip-version-check --no-deps "imitation==$IMITATION_VERSION"
+  fi
+fi
+
+# pnp_gym, the workcell as a Python package (PNP_SETUP_GYM=1, and for the tests): built with
+# maturin from this checkout and installed into the virtual environment; rebuilt when the
+# sources it is made of change.
+if [ "${PNP_SETUP_GYM:-0}" = "1" ] || [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; then
+  if ! "$PY" -c "import maturin, gymnasium" 2>/dev/null; then
+    log "installing maturin and gymnasium"
+    "$PY" -m pip install --quiet --disable-pip-version-check "maturin==$MATURIN_VERSION" gymnasium numpy
+  fi
+  gym_stamp="$(cd "$PNP_ROOT" && find gym/src gym/python gym/Cargo.toml gym/pyproject.toml actor common assets Cargo.toml Cargo.lock \
+    -type f ! -name '*.pyc' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
+  if [ "$(cat "$PNP_VENV/.pnp_gym.stamp" 2>/dev/null)" != "$gym_stamp" ] || ! "$PY" -c "import pnp_gym" 2>/dev/null; then
+    log "building pnp_gym (maturin, release)"
+    rm -rf "$PNP_HOME/wheels"
+    (cd "$PNP_ROOT/gym" && "$PNP_VENV/bin/maturin" build --release --quiet --interpreter "$PY" --out "$PNP_HOME/wheels" >&2)
+    "$PY" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps "$PNP_HOME"/wheels/pnp_gym-*.whl
+    echo "$gym_stamp" > "$PNP_VENV/.pnp_gym.stamp"
   fi
 fi
 

@@ -10,4 +10,6 @@ if ! docker info >/dev/null 2>&1; then
   export PNP_SKIP_DOCKER_TESTS=1
 fi
 # Physics tests run in release: debug rapier is ~150x slower (STACK.md).
-cargo test --release --workspace --all-targets "$@"
+# pnp-gym is the Python extension: built by maturin in the set-up and tested through Python
+# (tests/pnp_gym.rs).
+cargo test --release --workspace --exclude pnp-gym --all-targets "$@"

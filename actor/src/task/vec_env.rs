@@ -50,6 +50,12 @@ impl VecEnv {
         &self.envs
     }
 
+    /// Sets the seed of the episodes the next [`VecEnv::reset`] starts (as gymnasium's
+    /// `reset(seed=...)`): environment i then runs `base_seed + i + K * episode_index`.
+    pub fn reseed(&mut self, base_seed: u64) {
+        self.base_seed = base_seed;
+    }
+
     fn next_seed(&mut self, i: usize) -> u64 {
         let k = self.envs.len() as u64;
         let s = self.base_seed + i as u64 + k * self.episodes_started[i];

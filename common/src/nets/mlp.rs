@@ -8,6 +8,8 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::Tensor;
 
+pub use super::activation::Activation;
+
 /// The random numbers that initialize a net: a ChaCha8 stream of its own, so that the same seed
 /// gives the same weights whatever else runs in the process (libtorch's global generator is
 /// shared by every thread).
@@ -25,25 +27,6 @@ impl InitRng {
 
     fn uniforms(&mut self, n: usize, bound: f32) -> Vec<f32> {
         (0..n).map(|_| self.0.random_range(-bound..=bound)).collect()
-    }
-}
-
-/// The non-linearity between hidden layers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    /// `tanh`: the thesis's (and Stable-Baselines3's) default for policy and value nets.
-    Tanh,
-    /// `relu`: imitation's default for reward nets.
-    Relu,
-}
-
-impl Activation {
-    pub fn apply(self, xs: &Tensor) -> Tensor {
-        match self {
-            Activation::Tanh => xs.tanh(),
-            Activation::Relu => xs.relu(),
-        }
     }
 }
 
