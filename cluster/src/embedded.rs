@@ -388,7 +388,7 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
 /// learner holds the directory.
 fn choose_run(opts: &TrainOptions, spec: &pnp_common::runspec::RunSpec) -> anyhow::Result<Option<String>> {
     use pnp_learner::registry::{LearnerLease, PhaseStatus, RunStatus, RunStore};
-    std::fs::create_dir_all(&opts.runs_dir)?;
+    crate::learner::storage::check_writable(&opts.runs_dir)?;
     // A live learner owns the registry: say so now, before touching it.
     LearnerLease::check(&opts.runs_dir)?;
     let store = RunStore::open(&opts.runs_dir)?;
@@ -482,6 +482,17 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     drop(cluster);
     let last = last?;
     println!("run {} {}; artifacts in {}", last.run_id, ctl::status_name(last.status), last.artifacts_dir);
+    if !interrupted.load(Ordering::SeqCst) && ctl::status_name(last.status) == "stopped" {
+        // Stopped by the learner itself: paused, with why (storage that took no more writes).
+        bail!(
+            "run {} {}. Go on with it: pnp train {} --runs {} --resume {}",
+            last.run_id,
+            if last.error.is_empty() { "was stopped" } else { &last.error },
+            opts.spec,
+            opts.runs_dir.display(),
+            last.run_id
+        );
+    }
     if interrupted.load(Ordering::SeqCst) {
         let at = last.phases.iter().find(|p| ctl::status_name(p.status) != "completed").map_or("-", |p| p.name.as_str());
         bail!(

@@ -9,6 +9,7 @@ pub(crate) mod inbox;
 mod phases;
 mod progress;
 mod stage2_reward;
+pub mod storage;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -17,7 +18,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use pnp_common::runspec::RunSpec;
+use pnp_common::runspec::{Phase, RunSpec};
 use pnp_learner::registry::{PhaseStatus, RunStatus, RunStore};
 use pnp_proto::LayoutHash;
 use pnp_transport::StreamSpec;
@@ -105,7 +106,7 @@ impl LearnerMetrics {
 pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     crate::token::check_bind(&opts.control_listen, &opts.token, "control API")?;
     crate::token::check_bind(&opts.actor_listen, &opts.token, "actor service")?;
-    std::fs::create_dir_all(&opts.runs_dir).with_context(|| format!("creating {}", opts.runs_dir.display()))?;
+    storage::check_writable(&opts.runs_dir)?;
     let owner = format!("{}:{}", hostname(), std::process::id());
     // One learner per runs directory; the lease is held until this function returns.
     let _lease = pnp_learner::registry::LearnerLease::acquire(&opts.runs_dir, &owner)?;
@@ -148,9 +149,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
             tracing::info!(run = %run.id, artifact = %name, "recorded an artifact committed before a crash");
         }
         if let Err(e) = execute(opts, &store, &run.id, &run.spec, &actors, &progress, &metrics, &stop) {
-            let msg = format!("{e:#}");
-            tracing::error!(run = %run.id, error = %msg, "run failed");
-            let _ = store.registry.set_run_status(&run.id, RunStatus::Failed, Some(&msg));
+            end_with_error(&store, &opts.runs_dir, &run.id, None, &e);
         }
         actors.clear();
     }
@@ -227,9 +226,7 @@ fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec
                 break;
             }
             Err(e) => {
-                let msg = format!("{e:#}");
-                store.registry.fail_phase(run_id, phase, &msg)?;
-                store.registry.set_run_status(run_id, RunStatus::Failed, Some(&format!("phase {}: {msg}", phase.as_str())))?;
+                end_with_error(store, &opts.runs_dir, run_id, Some(phase), &e);
                 return Ok(());
             }
         }
@@ -246,6 +243,42 @@ fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec
     }
     // Process shutdown leaves the run `running`: the next learner resumes it.
     Ok(())
+}
+
+/// A run (in `phase`, if it had started one) ended with `e`. Storage that takes no more writes
+/// pauses it: `stopped`, with why, to go on from its newest checkpoint once there is room
+/// (every write is atomic, so what was saved is intact). Anything else fails it. Both are
+/// logged with the reason, which the registry keeps for the terminal.
+fn end_with_error(store: &RunStore, runs_dir: &std::path::Path, run_id: &str, phase: Option<Phase>, e: &anyhow::Error) {
+    let msg = format!("{e:#}");
+    let at = phase.map_or(String::new(), |p| format!("phase {}: ", p.as_str()));
+    let Some(fault) = storage::fault_of(e) else {
+        tracing::error!(run = run_id, error = %msg, "run failed");
+        if let Some(p) = phase {
+            let _ = store.registry.fail_phase(run_id, p, &msg);
+        }
+        if let Err(re) = store.registry.set_run_status(run_id, RunStatus::Failed, Some(&format!("{at}{msg}"))) {
+            tracing::error!(run = run_id, error = %re, "could not record the failure");
+        }
+        return;
+    };
+    let why = format!("paused: {fault} under {} ({at}{msg}); what was saved is intact, and the run goes on from its newest checkpoint once there is room", runs_dir.display());
+    tracing::error!(run = run_id, error = %msg, "{fault}: the run is paused (stopped with its checkpoints)");
+    let paused = (|| -> Result<(), pnp_learner::registry::RegistryError> {
+        if let Some(p) = phase {
+            store.registry.stop_phase(run_id, p, None)?;
+        }
+        if store.registry.run(run_id)?.status == RunStatus::Running {
+            store.registry.set_run_status(run_id, RunStatus::Stopping, Some(&why))?;
+        }
+        store.registry.set_run_status(run_id, RunStatus::Stopped, Some(&why))?;
+        Ok(())
+    })();
+    if let Err(re) = paused {
+        // The registry may sit on the same storage. The run then stays `running`, and the
+        // learner resumes it when it next starts.
+        tracing::error!(run = run_id, error = %re, "could not record the pause; the run stays `running` and is resumed when a learner next starts");
+    }
 }
 
 /// Keeps the run's registry heartbeat fresh while a phase runs (its own registry connection).

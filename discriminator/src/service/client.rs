@@ -32,11 +32,15 @@ pub struct DiscClientError {
     pub rpc: &'static str,
     pub code: tonic::Code,
     pub message: String,
+    /// The discriminator's storage took no more writes (full, read-only, over quota): the
+    /// call can be made again once there is room.
+    pub storage: Option<pnp_common::atomic_file::StorageFault>,
 }
 
 impl DiscClientError {
     fn from_status(rpc: &'static str, s: tonic::Status) -> Self {
-        Self { rpc, code: s.code(), message: s.message().to_string() }
+        let storage = s.metadata().get(super::server::FAULT_HEADER).and_then(|v| v.to_str().ok()).and_then(pnp_common::atomic_file::StorageFault::parse);
+        Self { rpc, code: s.code(), message: s.message().to_string(), storage }
     }
 }
 

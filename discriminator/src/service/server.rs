@@ -114,6 +114,9 @@ impl DiscServerStats {
     }
 }
 
+/// The metadata key that marks a refusal's kind where its code alone is ambiguous.
+pub const FAULT_HEADER: &str = "pnp-fault";
+
 /// The one place where refusals become gRPC statuses.
 fn status(r: Refusal) -> Status {
     match r.code {
@@ -122,6 +125,13 @@ fn status(r: Refusal) -> Status {
         RefusalCode::NotFound => Status::not_found(r.message),
         RefusalCode::ResourceExhausted => Status::resource_exhausted(r.message),
         RefusalCode::Internal => Status::internal(r.message),
+        RefusalCode::Storage(fault) => {
+            // gRPC's code for "the entire file system is out of space", marked so that a
+            // client tells it from an oversized push.
+            let mut s = Status::resource_exhausted(r.message);
+            s.metadata_mut().insert(FAULT_HEADER, tonic::metadata::MetadataValue::from_static(fault.as_str()));
+            s
+        }
     }
 }
 

@@ -47,6 +47,9 @@ pub enum RefusalCode {
     NotFound,
     /// A push larger than the service takes at once.
     ResourceExhausted,
+    /// The state directory takes no more writes (full, read-only, over quota): nothing saved
+    /// was lost, and the call can be made again once there is room.
+    Storage(pnp_common::atomic_file::StorageFault),
     /// The service failed (disk, torch); the message says what and what state is left.
     Internal,
 }
@@ -73,6 +76,10 @@ impl Refusal {
     }
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(RefusalCode::Internal, message)
+    }
+    /// A failed write: [`RefusalCode::Storage`] where the storage refused it, else internal.
+    pub fn write(e: &pnp_common::atomic_file::WriteError, message: impl Into<String>) -> Self {
+        Self::new(e.storage_fault().map_or(RefusalCode::Internal, RefusalCode::Storage), message)
     }
 }
 
@@ -370,7 +377,7 @@ impl PhaseState {
         };
         let demos_path = dir.join(DEMOS_FILE);
         if std::fs::read(&demos_path).ok().as_deref() != Some(&req.demos[..]) {
-            pnp_common::write_atomic(&demos_path, &req.demos).map_err(|e| Refusal::internal(e.to_string()))?;
+            pnp_common::write_atomic(&demos_path, &req.demos).map_err(|e| Refusal::write(&e, e.to_string()))?;
         }
         let mut state = PhaseState {
             run_id: req.run_id.clone(),
@@ -545,7 +552,8 @@ impl PhaseState {
             return Err(self.break_with(format!("checkpoint {} already exists; checkpoints are written once", path.display())));
         }
         if let Err(e) = pnp_common::write_atomic(&path, &bytes) {
-            return Err(self.break_with(format!("phase `{key}`: {e}")));
+            let broken = self.break_with(format!("phase `{key}`: {e}"));
+            return Err(Refusal { code: Refusal::write(&e, "").code, ..broken });
         }
         self.reward_net_version = version;
         self.resumed = false;

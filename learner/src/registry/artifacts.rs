@@ -115,6 +115,17 @@ pub enum ArtifactError {
     Write(#[from] pnp_common::atomic_file::WriteError),
 }
 
+impl ArtifactError {
+    /// Whether the storage refused a write (full, read-only, over quota).
+    pub fn storage_fault(&self) -> Option<pnp_common::atomic_file::StorageFault> {
+        match self {
+            ArtifactError::Write(w) => w.storage_fault(),
+            ArtifactError::Io { source, .. } => pnp_common::atomic_file::StorageFault::of(source),
+            _ => None,
+        }
+    }
+}
+
 /// Lower-case hex SHA-256.
 pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))

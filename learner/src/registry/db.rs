@@ -113,6 +113,23 @@ pub enum RegistryError {
     Corrupt { path: PathBuf, run_id: String, message: String },
 }
 
+impl RegistryError {
+    /// Whether the registry's storage refused a write (full, read-only, over quota).
+    pub fn storage_fault(&self) -> Option<pnp_common::atomic_file::StorageFault> {
+        use pnp_common::atomic_file::StorageFault;
+        use rusqlite::ErrorCode;
+        match self {
+            RegistryError::Sqlite { source: rusqlite::Error::SqliteFailure(f, _), .. } => match f.code {
+                ErrorCode::DiskFull => Some(StorageFault::Full),
+                ErrorCode::ReadOnly => Some(StorageFault::ReadOnly),
+                _ => None,
+            },
+            RegistryError::Io { source, .. } => StorageFault::of(source),
+            _ => None,
+        }
+    }
+}
+
 pub type Result<T, E = RegistryError> = std::result::Result<T, E>;
 
 /// One run as the registry holds it.
@@ -408,7 +425,8 @@ impl Registry {
         };
         let now = now_unix_ms();
         self.sql(tx.execute(
-            "UPDATE runs SET status = ?2, owner = ?3, attempts = attempts + 1, heartbeat_unix_ms = ?4, updated_unix_ms = ?4 WHERE id = ?1",
+            // A resumed run's reason for its pause is history now.
+            "UPDATE runs SET status = ?2, owner = ?3, attempts = attempts + 1, heartbeat_unix_ms = ?4, updated_unix_ms = ?4, error = NULL WHERE id = ?1",
             params![id, to.as_str(), owner, now],
         ))?;
         self.sql(tx.commit())?;

@@ -28,6 +28,17 @@ pub enum StoreError {
     Unrecorded { path: PathBuf },
 }
 
+impl StoreError {
+    /// Whether the storage refused a write (full, read-only, over quota).
+    pub fn storage_fault(&self) -> Option<pnp_common::atomic_file::StorageFault> {
+        match self {
+            StoreError::Registry(e) => e.storage_fault(),
+            StoreError::Artifact(e) => e.storage_fault(),
+            StoreError::Unrecorded { .. } => None,
+        }
+    }
+}
+
 /// Registry plus per-run artifact folders. One per thread, like [`Registry`].
 pub struct RunStore {
     pub registry: Registry,
