@@ -195,6 +195,23 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Training runs under a nemesis: the learner, the discriminator and the actor killed at
+    /// random (seeded; SIGKILL and SIGTERM), each run checked for lost or double-counted work,
+    /// memory and open files sampled (docs/cluster.md).
+    Soak {
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Mean seconds between kills.
+        #[arg(long, default_value_t = 20.0)]
+        mean_gap: f64,
+        /// Where the runs go (default: a temporary folder, removed afterwards).
+        #[arg(long)]
+        runs: Option<std::path::PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Rollout-chunk throughput and latency over iceoryx2 and gRPC, and weight-broadcast latency.
     Transport {
         #[arg(long)]
@@ -506,6 +523,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench { what: BenchWhat::Cluster { rounds, json } } => {
             let v = pnp_cluster::bench::bench_cluster(&pnp_cluster::bench::BenchClusterOpts { rounds: rounds.max(1), ..Default::default() })?;
             println!("{}", if json { serde_json::to_string(&v)? } else { serde_json::to_string_pretty(&v)? });
+        }
+        Command::Bench { what: BenchWhat::Soak { minutes, seed, mean_gap, runs, json } } => {
+            if !(minutes > 0.0 && minutes.is_finite()) {
+                bail!("--minutes must be a positive number, got {minutes}");
+            }
+            if !(mean_gap >= 1.0 && mean_gap.is_finite()) {
+                bail!("--mean-gap must be at least 1 (seconds), got {mean_gap}");
+            }
+            let tmp = tempfile::tempdir()?;
+            let runs_dir = runs.unwrap_or_else(|| tmp.path().join("runs"));
+            let opts = pnp_cluster::soak::SoakOptions { minutes, seed, runs_dir, mean_gap_s: mean_gap, exe: std::env::current_exe()? };
+            let r = pnp_cluster::soak::soak(&opts)?;
+            println!("{}", if json { serde_json::to_string(&r)? } else { serde_json::to_string_pretty(&r)? });
+            if !r.completed || r.lost > 0 || r.double_counted > 0 {
+                bail!("the soak found problems: {}", r.problems.join("; "));
+            }
         }
         Command::Bench { what: BenchWhat::Transport { json } } => {
             let v = pnp_transport::bench_transport(&Default::default())?;

@@ -182,7 +182,7 @@ fn a_killed_learner_is_restarted_and_the_job_finishes() {
     let mut stderr = String::new();
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
     assert!(exit.success(), "the job finishes: {stdout}\n{stderr}");
-    assert!(stdout.contains("learner exited") && stdout.contains("restarted it (1 of at most 5)"), "{stdout}");
+    assert!(stdout.contains("learner exited") && stdout.contains("restarted it (1 of at most 5 in 10 minutes)"), "{stdout}");
     assert!(stdout.contains("run 000001-long completed"), "{stdout}");
     let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
     let run = store.registry.run("000001-long").unwrap();

@@ -55,11 +55,14 @@ pub struct Cluster {
     exe: PathBuf,
     logs: PathBuf,
     args: Vec<Vec<String>>,
-    restarts: Vec<u32>,
+    /// When each child was restarted, newest last (within [`RESTART_WINDOW`]).
+    restarts: Vec<Vec<Instant>>,
 }
 
-/// A role that dies is restarted at most this many times in one job.
-const MAX_RESTARTS: u32 = 5;
+/// A role that dies is restarted at most this many times within [`RESTART_WINDOW`]: a role
+/// that keeps dying at once is given up on, one killed now and then is always brought back.
+const MAX_RESTARTS: usize = 5;
+const RESTART_WINDOW: Duration = Duration::from_secs(10 * 60);
 
 /// Starts one role of the binary, its output appended to `<logs>/<name>.log`, in its own
 /// process group, with SIGTERM from the kernel if this process dies.
@@ -136,10 +139,12 @@ impl Running for Cluster {
             };
             let name = self.children[i].0.clone();
             let log = self.logs.join(format!("{name}.log"));
-            if self.restarts[i] >= MAX_RESTARTS {
-                bail!("{name} died {} times ({status}); giving up (its log: {})", MAX_RESTARTS + 1, log.display());
+            let recent = &mut self.restarts[i];
+            recent.retain(|t| t.elapsed() < RESTART_WINDOW);
+            if recent.len() >= MAX_RESTARTS {
+                bail!("{name} died {} times within {} minutes ({status}); giving up (its log: {})", MAX_RESTARTS + 1, RESTART_WINDOW.as_secs() / 60, log.display());
             }
-            self.restarts[i] += 1;
+            recent.push(Instant::now());
             let child = spawn_role(&self.exe, &self.logs, &self.token, &name, &self.args[i])?;
             self.children[i].1 = child;
             let what = match name.as_str() {
@@ -147,7 +152,12 @@ impl Running for Cluster {
                 "discriminator" => "it resumes from its checkpoint; the learner retries meanwhile",
                 _ => "it registers again and gets the newest weights",
             };
-            said.push(format!("{name} exited ({status}); restarted it ({} of at most {MAX_RESTARTS}): {what} (its log: {})", self.restarts[i], log.display()));
+            said.push(format!(
+                "{name} exited ({status}); restarted it ({} of at most {MAX_RESTARTS} in {} minutes): {what} (its log: {})",
+                self.restarts[i].len(),
+                RESTART_WINDOW.as_secs() / 60,
+                log.display()
+            ));
         }
         Ok(said)
     }
@@ -312,7 +322,7 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
         let child = spawn_role(exe, &logs, &token, name, &args)?;
         cluster.children.push((name.to_string(), child));
         cluster.args.push(args);
-        cluster.restarts.push(0);
+        cluster.restarts.push(Vec::new());
         Ok(())
     };
     let lf = log_format.to_string();
