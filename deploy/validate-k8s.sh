@@ -65,6 +65,25 @@ for f, d in docs:
     if d["kind"] != "Namespace" and d["metadata"].get("namespace") != "pnp":
         err(f, d, "not in namespace pnp")
 
+def secret_file(c, vols, path):
+    """Whether `path` is a file of a Secret mounted in container `c`."""
+    for m in c.get("volumeMounts", []):
+        v = vols.get(m["name"], {}).get("secret")
+        if v is None:
+            continue
+        base = m["mountPath"].rstrip("/") + "/"
+        if not path.startswith(base):
+            continue
+        name = path[len(base):]
+        items = v.get("items")
+        keys = {"pnp-tls": {"tls.crt", "tls.key", "ca.crt"}}.get(v["secretName"], {"token"})
+        if (items and any(i["path"] == name for i in items)) or (not items and name in keys):
+            return True
+    return False
+
+
+tls_servers = {}
+tls_clients = []
 for f, d in workloads:
     spec, tpl = d["spec"], d["spec"]["template"]
     labels = tpl["metadata"].get("labels", {})
@@ -89,6 +108,14 @@ for f, d in workloads:
                     err(f, d, f"container {c['name']} has no {probe}")
                 continue
             port = (p.get("grpc") or p.get("httpGet") or p.get("tcpSocket") or {}).get("port")
+            if "exec" in p:
+                # pnp's own health check: `pnp ctl --addr=https://localhost:PORT --tls-ca=F health`.
+                cmd = p["exec"]["command"]
+                addr = [a.split("=", 1)[1] for a in cmd if a.startswith("--addr=")]
+                port = int(addr[0].rsplit(":", 1)[1]) if addr else None
+                for a in cmd:
+                    if a.startswith("--tls-ca=") and not secret_file(c, vols, a.split("=", 1)[1]):
+                        err(f, d, f"{probe} of {c['name']}: {a} is not where a Secret is mounted")
             if not (port in ports or port in numbers):
                 err(f, d, f"{probe} of {c['name']} names port {port}, which the container does not have")
         if ann.get("prometheus.io/scrape") != "true" or int(ann.get("prometheus.io/port", 0)) not in numbers:
@@ -100,6 +127,14 @@ for f, d in workloads:
             if m["name"] not in vols and m["name"] not in claims:
                 err(f, d, f"mount {m['name']} has no volume")
         args = c.get("args", [])
+        # TLS: every certificate, key and CA a process reads is in a mounted Secret.
+        for a in args:
+            if a.split("=", 1)[0] in ("--tls-cert", "--tls-key", "--tls-ca", "--discriminator-ca") and not secret_file(c, vols, a.split("=", 1)[1]):
+                err(f, d, f"container {c['name']}: {a} is not where a Secret is mounted")
+        tls_servers[c["name"]] = any(a.startswith("--tls-cert=") for a in args)
+        for a in args:
+            if a.startswith(("--learner=https://", "--discriminator=https://")):
+                tls_clients.append((f, d, c["name"], a))
         tok = [a.split("=", 1)[1] for a in args if a.startswith("--token-file=")]
         if not tok:
             err(f, d, f"container {c['name']} gets no --token-file")
@@ -118,6 +153,17 @@ for f, d in workloads:
                 err(f, d, f"--token-file={t} is not where a Secret is mounted")
     if d["kind"] == "Deployment" and "--transport=grpc" not in pod["containers"][0].get("args", []):
         err(f, d, "actors on other hosts must use --transport=grpc")
+
+# A client that talks TLS to a Service reaches a server that serves it.
+for f, d, cname, a in tls_clients:
+    host = a.split("://", 1)[1].split(":", 1)[0].split(".", 1)[0]
+    if host not in services:
+        err(f, d, f"container {cname}: {a} names no Service")
+        continue
+    sel = services[host][1]["spec"].get("selector", {})
+    served = [c["name"] for _, w in workloads if all(w["spec"]["template"]["metadata"]["labels"].get(k) == v for k, v in sel.items()) for c in w["spec"]["template"]["spec"]["containers"]]
+    if not any(tls_servers.get(n) for n in served):
+        err(f, d, f"container {cname}: {a} talks TLS to {host}, which serves no --tls-cert")
 
 for name, (f, d) in services.items():
     sel = d["spec"].get("selector", {})

@@ -47,7 +47,8 @@ spec:
           # --name defaults to the hostname, which is the pod's name
           args:
             - actor
-            - --learner=http://learner:50052
+            - --learner=https://learner:50052
+            - --tls-ca=/run/tls/ca.crt
             - --transport=grpc
             - --token-file=/run/secrets/pnp_token
             - --metrics-listen=0.0.0.0:9103
@@ -71,9 +72,13 @@ spec:
             capabilities: { drop: ["ALL"] }
           volumeMounts:
             - { name: token, mountPath: /run/secrets, readOnly: true }
+            - { name: tls, mountPath: /run/tls, readOnly: true }
             - { name: tmp, mountPath: /tmp }
       volumes:
         - name: token
           secret: { secretName: pnp-token, defaultMode: 0440, items: [{ key: token, path: pnp_token }] }
+        - name: tls
+          # Only the CA: an actor serves nothing over TLS.
+          secret: { secretName: pnp-tls, defaultMode: 0440, items: [{ key: ca.crt, path: ca.crt }] }
         - name: tmp
           emptyDir: {}

@@ -54,16 +54,22 @@ spec:
             - --state=/var/lib/pnp/disc
             - --listen=0.0.0.0:50053
             - --token-file=/run/secrets/pnp_token
+            - --tls-cert=/run/tls/tls.crt
+            - --tls-key=/run/tls/tls.key
             - --metrics-listen=0.0.0.0:9102
             - --log-format=json
           ports:
             - { name: grpc, containerPort: 50053 }
             - { name: metrics, containerPort: 9102 }
           readinessProbe:
-            grpc: { port: 50053 }
+            exec:
+              # TLS on the port, which Kubernetes' own gRPC probe cannot speak: the binary's health
+              # check, against the certificate's `localhost` name.
+              command: ["/usr/local/bin/pnp", "ctl", "--addr=https://localhost:50053", "--tls-ca=/run/tls/ca.crt", "health"]
             periodSeconds: 5
           livenessProbe:
-            grpc: { port: 50053 }
+            exec:
+              command: ["/usr/local/bin/pnp", "ctl", "--addr=https://localhost:50053", "--tls-ca=/run/tls/ca.crt", "health"]
             initialDelaySeconds: 20
             periodSeconds: 10
             failureThreshold: 6
@@ -77,10 +83,13 @@ spec:
           volumeMounts:
             - { name: disc, mountPath: /var/lib/pnp/disc }
             - { name: token, mountPath: /run/secrets, readOnly: true }
+            - { name: tls, mountPath: /run/tls, readOnly: true }
             - { name: tmp, mountPath: /tmp }
       volumes:
         - name: token
           secret: { secretName: pnp-token, defaultMode: 0440, items: [{ key: token, path: pnp_token }] }
+        - name: tls
+          secret: { secretName: pnp-tls, defaultMode: 0440 }
         - name: tmp
           emptyDir: {}
   volumeClaimTemplates:

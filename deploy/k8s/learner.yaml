@@ -57,7 +57,10 @@ spec:
             - --runs=/var/lib/pnp/runs
             - --listen=0.0.0.0:50051
             - --actor-listen=0.0.0.0:50052
-            - --discriminator=http://discriminator:50053
+            - --tls-cert=/run/tls/tls.crt
+            - --tls-key=/run/tls/tls.key
+            - --discriminator=https://discriminator:50053
+            - --discriminator-ca=/run/tls/ca.crt
             - --shm-namespace=pnp
             - --token-file=/run/secrets/pnp_token
             - --metrics-listen=0.0.0.0:9101
@@ -67,14 +70,19 @@ spec:
             - { name: actors, containerPort: 50052 }
             - { name: metrics, containerPort: 9101 }
           startupProbe:
-            grpc: { port: 50051 }
+            exec:
+              # TLS on the port, which Kubernetes' own gRPC probe cannot speak: the binary's health
+              # check, against the certificate's `localhost` name.
+              command: ["/usr/local/bin/pnp", "ctl", "--addr=https://localhost:50051", "--tls-ca=/run/tls/ca.crt", "health"]
             periodSeconds: 5
             failureThreshold: 24          # up to 2 minutes to open the registry
           readinessProbe:
-            grpc: { port: 50051 }
+            exec:
+              command: ["/usr/local/bin/pnp", "ctl", "--addr=https://localhost:50051", "--tls-ca=/run/tls/ca.crt", "health"]
             periodSeconds: 5
           livenessProbe:
-            grpc: { port: 50051 }
+            exec:
+              command: ["/usr/local/bin/pnp", "ctl", "--addr=https://localhost:50051", "--tls-ca=/run/tls/ca.crt", "health"]
             periodSeconds: 10
             failureThreshold: 6
           resources:
@@ -87,11 +95,14 @@ spec:
           volumeMounts:
             - { name: runs, mountPath: /var/lib/pnp/runs }
             - { name: token, mountPath: /run/secrets, readOnly: true }
+            - { name: tls, mountPath: /run/tls, readOnly: true }
             - { name: tmp, mountPath: /tmp }        # iceoryx2's files (/tmp/iceoryx2), unused by remote actors
             - { name: shm, mountPath: /dev/shm }
       volumes:
         - name: token
           secret: { secretName: pnp-token, defaultMode: 0440, items: [{ key: token, path: pnp_token }] }
+        - name: tls
+          secret: { secretName: pnp-tls, defaultMode: 0440 }
         - name: tmp
           emptyDir: {}
         - name: shm
