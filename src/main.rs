@@ -209,6 +209,9 @@ enum BenchWhat {
         /// Where the runs go (default: a temporary folder, removed afterwards).
         #[arg(long)]
         runs: Option<std::path::PathBuf>,
+        /// Between the learner and the actor: iceoryx2 or grpc.
+        #[arg(long, default_value = "iceoryx2")]
+        transport: String,
         #[arg(long)]
         json: bool,
     },
@@ -524,7 +527,10 @@ fn run(cli: Cli) -> Result<()> {
             let v = pnp_cluster::bench::bench_cluster(&pnp_cluster::bench::BenchClusterOpts { rounds: rounds.max(1), ..Default::default() })?;
             println!("{}", if json { serde_json::to_string(&v)? } else { serde_json::to_string_pretty(&v)? });
         }
-        Command::Bench { what: BenchWhat::Soak { minutes, seed, mean_gap, runs, json } } => {
+        Command::Bench { what: BenchWhat::Soak { minutes, seed, mean_gap, runs, transport, json } } => {
+            if !matches!(transport.as_str(), "iceoryx2" | "grpc") {
+                bail!("--transport must be iceoryx2 or grpc, got `{transport}`");
+            }
             if !(minutes > 0.0 && minutes.is_finite()) {
                 bail!("--minutes must be a positive number, got {minutes}");
             }
@@ -533,7 +539,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             let tmp = tempfile::tempdir()?;
             let runs_dir = runs.unwrap_or_else(|| tmp.path().join("runs"));
-            let opts = pnp_cluster::soak::SoakOptions { minutes, seed, runs_dir, mean_gap_s: mean_gap, exe: std::env::current_exe()? };
+            let opts = pnp_cluster::soak::SoakOptions { minutes, seed, runs_dir, mean_gap_s: mean_gap, exe: std::env::current_exe()?, transport };
             let r = pnp_cluster::soak::soak(&opts)?;
             println!("{}", if json { serde_json::to_string(&r)? } else { serde_json::to_string_pretty(&r)? });
             if !r.completed || r.lost > 0 || r.double_counted > 0 {

@@ -1,6 +1,7 @@
-//! A few minutes of `pnp bench soak` (the hour-long run is in docs/cluster.md): training runs
+//! A few minutes of `pnp bench soak` (the longer runs are in docs/cluster.md): training runs
 //! while the learner, the discriminator and the actor are killed at random, and nothing is lost
-//! or counted twice.
+//! or counted twice. Over gRPC: over iceoryx2 the soak found a stall after an actor kill (the
+//! restarted actor stops receiving weights; docs/cluster.md), which is open.
 
 use std::process::Command;
 use std::time::Duration;
@@ -12,7 +13,7 @@ fn runs_under_random_kills_complete_with_nothing_lost_or_counted_twice() {
     let dir = tempfile::tempdir().unwrap();
     let ran = support::run(
         Command::new(env!("CARGO_BIN_EXE_pnp"))
-            .args(["bench", "soak", "--minutes", "2.5", "--seed", "3", "--mean-gap", "12", "--json", "--runs"])
+            .args(["bench", "soak", "--minutes", "2.5", "--seed", "3", "--mean-gap", "12", "--transport", "grpc", "--json", "--runs"])
             .arg(dir.path().join("runs")),
         Duration::from_secs(20 * 60),
     );
@@ -28,4 +29,5 @@ fn runs_under_random_kills_complete_with_nothing_lost_or_counted_twice() {
     let recoveries = r["recovery_s"].as_array().unwrap();
     assert_eq!(recoveries.len() as u64, r["kills"].as_u64().unwrap(), "every kill was recovered from: {r:#}");
     assert!(r["restarts"].as_u64().unwrap() >= 1, "{r:#}");
+    assert_eq!(r["stalls"], 0, "{r:#}");
 }

@@ -62,13 +62,20 @@ pub struct SoakOptions {
     pub mean_gap_s: f64,
     /// The `pnp` binary that trains.
     pub exe: PathBuf,
+    /// Between the learner and the actor: `iceoryx2` or `grpc` (`pnp train --transport`).
+    pub transport: String,
 }
+
+/// A PPO phase with no progress for this long has stalled: the run is stopped and counted as
+/// not completed, with the kill before it named.
+const STALL: Duration = Duration::from_secs(120);
 
 /// What `pnp bench soak --json` prints.
 #[derive(Debug, Default, Serialize)]
 pub struct SoakReport {
     pub minutes: f64,
     pub seed: u64,
+    pub transport: String,
     pub wall_s: f64,
     /// Training runs started, and how many of them completed.
     pub runs: u64,
@@ -80,6 +87,8 @@ pub struct SoakReport {
     pub kills_by_signal: BTreeMap<String, u64>,
     /// Restarts `pnp train`'s supervision reported.
     pub restarts: u64,
+    /// Runs whose progress stopped for [`STALL`] (stopped and counted as not completed).
+    pub stalls: u64,
     /// Artifacts missing, damaged, or in only one of the registry and the manifest; phases
     /// short of their updates.
     pub lost: u64,
@@ -216,7 +225,7 @@ pub fn soak(opts: &SoakOptions) -> anyhow::Result<SoakReport> {
     let gaps = Exp::new(1.0 / opts.mean_gap_s.max(1.0)).context("--mean-gap")?;
     let t0 = Instant::now();
     let deadline = t0 + Duration::from_secs_f64(opts.minutes * 60.0);
-    let mut report = SoakReport { minutes: opts.minutes, seed: opts.seed, ..Default::default() };
+    let mut report = SoakReport { minutes: opts.minutes, seed: opts.seed, transport: opts.transport.clone(), ..Default::default() };
     let mut sampler = Sampler::default();
     while Instant::now() < deadline {
         report.runs += 1;
@@ -257,6 +266,8 @@ fn soak_run(
         .arg("--runs")
         .arg(&opts.runs_dir)
         .arg("--new")
+        .arg("--transport")
+        .arg(&opts.transport)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(log)
@@ -302,6 +313,21 @@ fn soak_run(
         while let Ok((t, line)) = rx.recv_timeout(Duration::from_millis(100)) {
             watch.observe(&line, t, report);
         }
+        if let Some(stalled) = watch.stalled() {
+            report.stalls += 1;
+            report.problems.push(stalled);
+            // Stop the job in order, then for good.
+            let _ = Command::new("kill").arg("-TERM").arg(train_pid.to_string()).status();
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(90) && child.try_wait()?.is_none() {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            if child.try_wait()?.is_none() {
+                let _ = Command::new("kill").arg("-KILL").arg(format!("-{train_pid}")).status();
+                let _ = child.wait();
+            }
+            return Ok(false);
+        }
         let roles = roles_of(train_pid);
         if Instant::now() >= next_sample {
             for (pid, role) in &roles {
@@ -318,6 +344,7 @@ fn soak_run(
             if unsafe { libc::kill(pid as i32, sig) } == 0 {
                 let (_, phase, steps, step) = watch.last.clone().expect("in a PPO phase");
                 tracing::info!(role = %role, signal = name, phase = %phase, steps, "soak: killed");
+                watch.last_kill = Some(format!("{name} of the {} in {phase} at {steps} steps", role_kind(&role)));
                 report.kills += 1;
                 *report.kills_by_role.entry(role_kind(&role).into()).or_default() += 1;
                 *report.kills_by_signal.entry(name.into()).or_default() += 1;
@@ -342,12 +369,22 @@ struct Watch {
     pending: Option<Pending>,
     /// Seconds between successive updates of one phase with no kill in between.
     intervals: Vec<f64>,
+    /// The newest kill, in words.
+    last_kill: Option<String>,
 }
 
 impl Watch {
     /// In a PPO phase that is making progress: where a kill is made.
     fn in_ppo(&self) -> bool {
         is_ppo(&self.phase) && self.last.as_ref().is_some_and(|(t, p, ..)| *p == self.phase && t.elapsed() < Duration::from_secs(10))
+    }
+
+    /// A PPO phase whose progress stopped for [`STALL`], in words.
+    fn stalled(&self) -> Option<String> {
+        let (t, phase, steps, _) = self.last.as_ref()?;
+        (is_ppo(&self.phase) && *phase == self.phase && t.elapsed() > STALL).then(|| {
+            format!("stalled: no progress in {phase} past {steps} steps for {} s (the newest kill: {})", STALL.as_secs(), self.last_kill.as_deref().unwrap_or("none"))
+        })
     }
 
     /// Reads one line: progress (which settles a pending kill), a phase change or a restart.
@@ -526,5 +563,19 @@ mod tests {
         assert!(w.pending.is_none());
         assert_eq!(r.recovery_s.len(), 1);
         assert!(!w.in_ppo());
+    }
+
+    #[test]
+    fn a_ppo_phase_without_progress_for_two_minutes_has_stalled_and_names_the_kill_before_it() {
+        let Some(long_ago) = Instant::now().checked_sub(STALL + Duration::from_secs(1)) else { return };
+        let mut r = SoakReport::default();
+        let mut w = Watch::default();
+        w.observe("000001-soak running phase=airl-place", long_ago, &mut r);
+        w.observe("  airl-place: 4608 steps, update 18, x", long_ago, &mut r);
+        w.last_kill = Some("SIGKILL of the actor in airl-place at 4352 steps".into());
+        let s = w.stalled().expect("two minutes without progress");
+        assert!(s.contains("airl-place past 4608 steps") && s.contains("SIGKILL of the actor"), "{s}");
+        w.observe("000001-soak running phase=eval", Instant::now(), &mut r);
+        assert_eq!(w.stalled(), None, "eval prints no progress lines");
     }
 }
