@@ -270,14 +270,14 @@ fn soak_run(
         .arg(&opts.transport)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(log)
+        .stderr(log.try_clone()?)
         .process_group(0)
         .spawn()
         .context("starting pnp train")?;
     let train_pid = child.id();
     let (tx, rx) = mpsc::channel::<(Instant, String)>();
     let out = child.stdout.take().expect("piped");
-    let mut echo = std::fs::OpenOptions::new().create(true).append(true).open(opts.runs_dir.join("soak-train.log"))?;
+    let mut echo = log;
     std::thread::spawn(move || {
         for line in BufReader::new(out).lines().map_while(Result::ok) {
             use std::io::Write;
