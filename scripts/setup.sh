@@ -15,6 +15,8 @@ PY_TEST_REQS=(
   "stable-baselines3==2.7.*" "gymnasium" "numpy" "safetensors" "tensorboard" "scipy"
   "tqdm" "rich" "scikit-learn" "onnx==1.24.*" "onnxruntime==1.32.*" "pytest"
 )
+# What the Python tests import: a venv that lacks one gets the packages above.
+PY_TEST_MODULES=(stable_baselines3 imitation safetensors tensorboard gymnasium onnx onnxruntime pytest)
 MATURIN_VERSION="1.16.*"        # builds pnp_gym (gym/), the workcell as a Python package
 IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
 
@@ -40,7 +42,7 @@ if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] 
 fi
 
 if [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; then
-  if ! "$PY" -c "import stable_baselines3, imitation, safetensors, tensorboard, gymnasium, onnx, onnxruntime, pytest" 2>/dev/null; then
+  if ! "$PY" -c "import $(IFS=,; echo "${PY_TEST_MODULES[*]}")" 2>/dev/null; then
     log "installing the reference libraries for the parity tests"
     "$PY" -m pip install --quiet --disable-pip-version-check "${PY_TEST_REQS[@]}"
     "$PY" -m pip install --quiet --disable-pip-version-check --no-deps "imitation==$IMITATION_VERSION"
