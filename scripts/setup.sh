@@ -14,9 +14,10 @@ TORCH_VERSION="2.15.0"          # the libtorch version tch 0.27 expects
 PY_TEST_REQS=(
   "stable-baselines3==2.7.*" "gymnasium" "numpy" "safetensors" "tensorboard" "scipy"
   "tqdm" "rich" "scikit-learn" "onnx==1.24.*" "onnxruntime==1.32.*" "pytest"
+  "minari[hdf5]==0.5.4" "datasets==5.*" "jsonpickle==4.*"
 )
 # What the Python tests import: a venv that lacks one gets the packages above.
-PY_TEST_MODULES=(stable_baselines3 imitation safetensors tensorboard gymnasium onnx onnxruntime pytest)
+PY_TEST_MODULES=(stable_baselines3 imitation safetensors tensorboard gymnasium onnx onnxruntime pytest minari h5py datasets jsonpickle)
 MATURIN_VERSION="1.16.*"        # builds pnp_gym (gym/), the workcell as a Python package
 IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
 
