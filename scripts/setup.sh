@@ -18,6 +18,9 @@ PY_TEST_REQS=(
 )
 # What the Python tests import: a venv that lacks one gets the packages above.
 PY_TEST_MODULES=(stable_baselines3 imitation safetensors tensorboard gymnasium onnx onnxruntime pytest minari h5py datasets jsonpickle)
+# scripts/render_glb_frame.py (tests/render_glb.rs) draws a frame of a 3-D replay.
+PY_TEST_REQS+=("matplotlib" "trimesh")
+PY_TEST_MODULES+=(matplotlib trimesh)
 MATURIN_VERSION="1.16.*"        # builds pnp_gym (gym/), the workcell as a Python package
 IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
 
