@@ -192,8 +192,8 @@ def test_imitation_bc_trains_an_epoch_on_the_exported_trajectories(demo_files):
 
     def loss():
         with torch.no_grad():
-            obs = torch.as_tensor(transitions.obs)
-            acts = torch.as_tensor(transitions.acts)
+            obs = torch.as_tensor(np.array(transitions.obs))
+            acts = torch.as_tensor(np.array(transitions.acts))
             return float(trainer.loss_calculator(trainer.policy, obs, acts).loss)
 
     # BC's loss is the action distribution's; the value head takes no part in it.
