@@ -72,7 +72,7 @@ class World:
         self.token.write_text(f"bench-token-{pid}-{os.urandom(8).hex()}")
         self.cert, self.key = self.dir / "cert.pem", self.dir / "key.pem"
         sh("openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "1", "-subj", "/CN=pnp-learner",
-           "-addext", f"subjectAltName=DNS:localhost,IP:{self.learner_addr}", "-keyout", str(self.key), "-out", str(self.cert))
+           "-addext", f"subjectAltName=DNS:localhost,IP:{self.learner_addr}", "-addext", "basicConstraints=critical,CA:FALSE", "-keyout", str(self.key), "-out", str(self.cert))
 
     def spawn(self, name, args, ns=None, stdout=None):
         log = open(self.dir / f"{name}.log", "ab")
@@ -202,6 +202,7 @@ def main():
     p.add_argument("--n-steps", type=int, default=512)
     p.add_argument("--epochs", type=int, default=2)
     p.add_argument("--repeat", type=int, default=1, help="passes over the delays")
+    p.add_argument("--warmup", type=int, default=1, help="runs before the first measured one, not recorded (the first run of a learner pays start-up costs)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--keep", action="store_true", help="keep the temp dir (logs, runs)")
     a = p.parse_args()
@@ -215,6 +216,9 @@ def main():
         w.start_cluster()
         spec_path = w.dir / "bench.toml"
         spec_path.write_text(spec(a.rounds, a.n_steps, a.epochs))
+        for _ in range(a.warmup):
+            w.start_actors(delays[0])
+            measure(w, spec_path, 600)
         for rep in range(a.repeat):
             for d in delays:
                 w.start_actors(d)
