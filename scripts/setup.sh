@@ -11,6 +11,12 @@ set -euo pipefail
 PNP_HOME="${PNP_HOME:-$HOME/.cache/pnp}"
 PNP_VENV="${PNP_VENV:-$PNP_HOME/venv}"
 TORCH_VERSION="2.15.0"          # the libtorch version tch 0.27 expects
+# PyPI's torch is one CUDA build for every machine. By default it goes in CPU-lean: the wheel,
+# then those of its requirements that it loads to import (`import torch`, which tch's build runs,
+# loads libtorch_cuda.so, and that links cuBLAS, cuDNN, cuFFT, cuSPARSE, NCCL, NVSHMEM, ... even
+# where there is no GPU), less these, which only GPU code loads: 1.3 GB less (docs/setup.md).
+# PNP_SETUP_GPU=1 installs the whole set, or completes a CPU-lean venv.
+TORCH_GPU_ONLY=(triton cuda-bindings nvidia-cusolver nvidia-nvtx)
 PY_TEST_REQS=(
   "stable-baselines3==2.7.*" "gymnasium" "numpy" "safetensors" "tensorboard" "scipy"
   "tqdm" "rich" "scikit-learn" "onnx==1.24.*" "onnxruntime==1.32.*" "pytest"
@@ -40,8 +46,51 @@ if [ ! -x "$PNP_VENV/bin/python" ]; then
 fi
 PY="$PNP_VENV/bin/python"
 
+torch_set="$([ "${PNP_SETUP_GPU:-0}" = "1" ] && echo gpu || echo lean)"
 if ! "$PY" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$TORCH_VERSION' else 1)" 2>/dev/null; then
-  log "installing torch==$TORCH_VERSION (about 5 GB, once)"
+  if [ "$torch_set" = "gpu" ]; then
+    log "installing torch==$TORCH_VERSION with all its CUDA packages (PNP_SETUP_GPU=1; 5.3 GB, once)"
+    "$PY" -m pip install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
+  else
+    log "installing torch==$TORCH_VERSION, CPU-lean (4.1 GB, once; PNP_SETUP_GPU=1 for the GPU set)"
+    "$PY" -m pip install --quiet --disable-pip-version-check --no-deps "torch==$TORCH_VERSION"
+    # The installed torch's metadata then names only what it loads (TORCH_GPU_ONLY out, also as
+    # extras of cuda-toolkit[...]), so that this pip and the later ones (stable-baselines3
+    # requires torch) install the rest of its requirements and no more.
+    "$PY" - "${TORCH_GPU_ONLY[@]}" <<'PYEOF'
+import base64, hashlib, importlib.metadata as md, re, sys
+gpu_only = {name.lower() for name in sys.argv[1:]}
+dist = md.distribution("torch")
+meta, record = (next(f for f in dist.files if f.name == n and f.parent.name.endswith(".dist-info")).locate()
+                for n in ("METADATA", "RECORD"))
+head, sep, body = meta.read_text(encoding="utf-8").partition("\n\n")
+lines = []
+for line in head.split("\n"):
+    if line.startswith("Requires-Dist:"):
+        req = line.split(":", 1)[1].strip()
+        if re.match(r"[A-Za-z0-9._-]+", req).group(0).lower().replace("_", "-") in gpu_only:
+            continue
+        line = "Requires-Dist: " + re.sub(r"\[([^]]*)\]", lambda m: "[" + ",".join(
+            e for e in m.group(1).split(",") if "nvidia-" + e.strip() not in gpu_only) + "]", req, count=1)
+    lines.append(line)
+data = ("\n".join(lines) + sep + body).encode("utf-8")
+meta.write_bytes(data)
+digest = base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+rows = [f"{r.split(',')[0]},sha256={digest},{len(data)}" if r.split(",")[0].endswith(".dist-info/METADATA") else r
+        for r in record.read_text(encoding="utf-8").splitlines()]
+record.write_text("\n".join(rows) + "\n", encoding="utf-8")
+PYEOF
+    "$PY" -m pip install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
+    if ! "$PY" -c "import torch" 2>/dev/null; then
+      log "the CPU-lean torch does not import here: installing all its CUDA packages"
+      torch_set=gpu
+    fi
+  fi
+fi
+if [ "$torch_set" = "gpu" ] && ! "$PY" -c "import importlib.metadata as md, sys; [md.version(d) for d in sys.argv[1:]]" "${TORCH_GPU_ONLY[@]}" 2>/dev/null; then
+  log "adding torch's GPU-only packages to the CPU-lean venv (PNP_SETUP_GPU=1; 1.3 GB, once)"
+  # Reinstalled first for its own metadata, which names them all.
+  "$PY" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps "torch==$TORCH_VERSION"
   "$PY" -m pip install --quiet --disable-pip-version-check "torch==$TORCH_VERSION"
 fi
 
