@@ -10,6 +10,7 @@ pub mod demos;
 pub mod eval;
 pub mod expert;
 pub mod render;
+pub mod replay;
 pub mod robot;
 pub mod task;
 pub mod trace;

@@ -40,6 +40,9 @@ pub struct RenderTrace {
     pub events: Vec<(usize, String)>,
     /// The robot's pedestal, drawn for orientation.
     pub robot_base: RobotBase,
+    /// The cell's bodies and their poses at every step, for the 3-D replay
+    /// ([`crate::replay::write_glb`]); empty when not recorded (the pictures do not use it).
+    pub replay: crate::replay::Replay,
 }
 
 /// The state of one control step.
@@ -1004,6 +1007,7 @@ mod tests {
             active_place: place,
             events,
             robot_base: RobotBase::default(),
+            replay: Default::default(),
         }
     }
 
