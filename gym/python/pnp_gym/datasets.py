@@ -160,10 +160,10 @@ class Demos:
         meta = {k: v for k, v in self.meta.items() if k not in CHECKSUM_KEYS}
         meta["sha256"] = hashlib.sha256(data).hexdigest()
         meta["metadata_sha256"] = metadata_sha256(meta)
-        header = {"__metadata__": dict(sorted(meta.items(), key=lambda kv: kv[0].encode("utf-8")))}
-        header.update(sorted(infos.items()))
-        # serde_json's compact form: no whitespace, non-ASCII as UTF-8, sorted (BTreeMap) keys.
-        head = json.dumps(header, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+        header = {"__metadata__": meta, **infos}
+        # serde_json's compact form: no whitespace, non-ASCII as UTF-8, every object's keys
+        # sorted (its maps are BTreeMaps; code-point order is UTF-8 byte order).
+        head = json.dumps(header, separators=(",", ":"), ensure_ascii=False, sort_keys=True).encode("utf-8")
         head += b" " * (-len(head) % 8)
         return struct.pack("<Q", len(head)) + head + bytes(data)
 
