@@ -2,7 +2,7 @@
 """Draws one frame of a `pnp render --glb` replay to a PNG, headless, and prints a JSON summary.
 
     python scripts/render_glb_frame.py REPLAY.glb --frame K|grip|release|last --out FRAME.png
-                                       [--view iso|front|side|top] [--around gripper|cell]
+                                       [--view iso|front|side|top] [--around gripper|cell] [--xray pallet]
 
 The file is read on its own terms, as any glTF viewer would: the GLB chunks, the accessors, the
 node tree from the scene's roots (the root node `cell` turns the cell's z up into glTF's y up),
@@ -101,13 +101,15 @@ def world_matrices(doc, local):
     return world
 
 
-def triangles(doc, bin_, world):
-    """World-space triangles (n, 3, 3) and their RGBA colours (n, 4)."""
+def triangles(doc, bin_, world, xray=()):
+    """World-space triangles (n, 3, 3) and their RGBA colours (n, 4); bodies whose
+    `extras.kind` is in `xray` at a fifth of their opacity."""
     tris, cols = [], []
     for i, m in world.items():
         node = doc["nodes"][i]
         if "mesh" not in node:
             continue
+        fade = 0.2 if node.get("extras", {}).get("kind") in xray else 1.0
         for p in doc["meshes"][node["mesh"]]["primitives"]:
             pos = accessor(doc, bin_, p["attributes"]["POSITION"]).astype(float)
             idx = accessor(doc, bin_, p["indices"]).astype(int)
@@ -115,7 +117,7 @@ def triangles(doc, bin_, world):
             t = pw[idx.reshape(-1, 3)]
             rgba = doc["materials"][p["material"]]["pbrMetallicRoughness"].get("baseColorFactor", [1, 1, 1, 1])
             tris.append(t)
-            cols.append(np.tile(rgba, (len(t), 1)))
+            cols.append(np.tile(np.array(rgba) * [1, 1, 1, fade], (len(t), 1)))
     return np.concatenate(tris), np.concatenate(cols)
 
 
@@ -129,6 +131,7 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--view", default="iso", choices=sorted(VIEWS))
     ap.add_argument("--around", default="cell", choices=["cell", "gripper"])
+    ap.add_argument("--xray", default="", help="node kinds drawn see-through, comma-separated (pallet, link, ...)")
     args = ap.parse_args()
 
     doc, bin_ = read_glb(args.glb)
@@ -150,7 +153,7 @@ def main():
 
     local, keyframes = node_trs(doc, bin_, frame)
     world = world_matrices(doc, local)
-    tris, cols = triangles(doc, bin_, world)
+    tris, cols = triangles(doc, bin_, world, xray=[k for k in args.xray.split(",") if k])
     # glTF's y up back to the cell's z up: (x, y, z)_gltf = (x, z, -y)_cell.
     tris = np.stack([tris[..., 0], -tris[..., 2], tris[..., 1]], axis=-1)
 
@@ -176,11 +179,11 @@ def main():
     else:
         lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
         c, half = (lo + hi) / 2, (hi - lo).max() / 2
-    keep = np.all(np.abs(tris - c).max(axis=1) <= half * 1.6, axis=1) if args.around == "gripper" else slice(None)
 
     fig = plt.figure(figsize=(10, 8), dpi=110)
     ax = fig.add_subplot(projection="3d")
-    ax.add_collection3d(Poly3DCollection(tris[keep], facecolors=fc[keep], edgecolors="none"))
+    # Triangles past the axes' limits are left out (what a zoomed view crops).
+    ax.add_collection3d(Poly3DCollection(tris, facecolors=fc, edgecolors="none", axlim_clip=True))
     ax.set_xlim(c[0] - half, c[0] + half)
     ax.set_ylim(c[1] - half, c[1] + half)
     ax.set_zlim(c[2] - half, c[2] + half)
