@@ -43,6 +43,26 @@ type S = ipc_threadsafe::Service;
 /// Sends repeated in this process after iceoryx2 reported zero recipients (see `send_with`).
 pub static UNDELIVERED_RETRIES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
+/// Connections iceoryx2 could not establish or found corrupted in this process (each logged).
+pub static DEGRADATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Logs and counts a connection iceoryx2 could not make or found corrupted, instead of its own
+/// console warning; the sample still goes to every other connection.
+fn degradation(what: &'static str) -> impl Fn(iceoryx2::port::DegradationCause, &iceoryx2::port::DegradationInfo) -> iceoryx2::port::DegradationAction + Send {
+    move |cause, info| {
+        DEGRADATIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let cause = match cause {
+            iceoryx2::port::DegradationCause::FailedToEstablishConnection => "could not connect",
+            iceoryx2::port::DegradationCause::ConnectionCorrupted => "connection corrupted",
+        };
+        tracing::warn!(port = what, cause, receiver = %format!("{:x}", info.receiver_port_id), "iceoryx2 connection degraded");
+        iceoryx2::port::DegradationAction::Ignore
+    }
+}
+
+/// How often the learner removes what processes that died left in shared memory.
+const DEAD_NODE_SWEEP: Duration = Duration::from_secs(1);
+
 /// Limits of a namespace's services. Every process of a namespace must use the same values.
 #[derive(Debug, Clone)]
 pub struct ShmLimits {
@@ -91,7 +111,7 @@ impl Transport for ShmTransport {
 }
 
 struct Services {
-    _node: Node<S>,
+    node: Node<S>,
     rollouts: ps_factory::PortFactory<S, [u8], ()>,
     rollouts_ready: event_factory::PortFactory<S>,
     rollouts_drained: event_factory::PortFactory<S>,
@@ -148,7 +168,7 @@ fn open_services(ns: &str, limits: &ShmLimits) -> Result<Services, TransportErro
         .max_nodes(limits.max_actors + 4)
         .open_or_create()
         .map_err(|e| TransportError::shm(format!("service weights: {e:?}")))?;
-    Ok(Services { _node: node, rollouts, rollouts_ready, rollouts_drained, weights, weights_ready })
+    Ok(Services { node, rollouts, rollouts_ready, rollouts_drained, weights, weights_ready })
 }
 
 /// The learner's end over shared memory.
@@ -161,6 +181,7 @@ pub struct ShmLearner {
     weights_ready: Notifier<S>,
     stats: TransportStats,
     last_connection_update: Instant,
+    last_dead_node_sweep: Instant,
     _services: Services,
 }
 
@@ -180,10 +201,11 @@ impl ShmLearner {
             .initial_max_slice_len(limits.weight_bytes_hint)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(1)
+            .set_degradation_handler(degradation("weights"))
             .create()
             .map_err(|e| TransportError::shm(format!("weights publisher: {e:?}")))?;
         let weights_ready = sv.weights_ready.notifier_builder().create().map_err(|e| TransportError::shm(format!("notifier: {e:?}")))?;
-        Ok(Self { spec, chunks, ready, drained, weights, weights_ready, stats: TransportStats::default(), last_connection_update: Instant::now(), _services: sv })
+        Ok(Self { spec, chunks, ready, drained, weights, weights_ready, stats: TransportStats::default(), last_connection_update: Instant::now(), last_dead_node_sweep: Instant::now(), _services: sv })
     }
 }
 
@@ -195,6 +217,15 @@ impl LearnerEnd for ShmLearner {
             if self.last_connection_update.elapsed() >= Duration::from_millis(50) {
                 let _ = self.weights.update_connections();
                 self.last_connection_update = Instant::now();
+            }
+            // A killed actor's node keeps its ports (and the samples they hold) in the services
+            // until some process removes them; the learner outlives actors, so it does.
+            if self.last_dead_node_sweep.elapsed() >= DEAD_NODE_SWEEP {
+                let c = self._services.node.try_cleanup_dead_nodes();
+                if c.cleanups > 0 || c.failed_cleanups > 0 {
+                    tracing::info!(removed = c.cleanups, failed = c.failed_cleanups, "iceoryx2: resources of dead processes removed");
+                }
+                self.last_dead_node_sweep = Instant::now();
             }
             if let Some(sample) = self.chunks.receive().map_err(|e| TransportError::shm(format!("receive: {e:?}")))? {
                 let bytes = sample.payload();
@@ -239,7 +270,11 @@ impl LearnerEnd for ShmLearner {
             let sample = sample.write_from_slice(blob);
             let sent = sample.send().map_err(|e| TransportError::shm(format!("send: {e:?}")))?;
             let subscribers = self._services.weights.dynamic_config().number_of_subscribers();
-            if sent > 0 || subscribers == 0 || start.elapsed() > Duration::from_millis(100) {
+            if sent > 0 || subscribers == 0 {
+                break;
+            }
+            if start.elapsed() > Duration::from_millis(100) {
+                tracing::warn!(subscribers, bytes = blob.len(), "iceoryx2: weights reached none of the subscribers within 100 ms; the next publication tries again");
                 break;
             }
             UNDELIVERED_RETRIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -285,6 +320,7 @@ impl ShmActor {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(2)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_degradation_handler(degradation("rollouts"))
             // Called while the learner's queue for this actor is full: sleep until it takes a
             // chunk (or 50 ms, to re-check the deadline), then retry; give up after the timeout.
             .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use pnp_common::assignment::Assignment;
+use pnp_common::assignment::{Assignment, EvalPolicy, Work};
 use pnp_proto::LayoutHash;
 use pnp_transport::grpc::{GrpcActor, GrpcOptions};
 use pnp_transport::shm::{ShmActor, ShmLimits};
@@ -98,7 +98,8 @@ pub fn run(opts: &ActorOptions, stop: &AtomicBool) -> anyhow::Result<()> {
         tracing::info!(actor_id = reg.actor_id, run = %asg.run_id, phase = asg.phase.as_str(), mode = asg.work.mode(), epoch = asg.epoch, "assignment");
         let changed = Arc::new(AtomicBool::new(false));
         counters.policy_version.store(0, Ordering::Relaxed);
-        let hb = heartbeat_thread(session.clone(), &reg, Arc::clone(&changed), Arc::clone(&counters));
+        let needs_weights = matches!(asg.work, Work::Train { .. } | Work::Eval { policy: EvalPolicy::Learned, .. });
+        let hb = heartbeat_thread(session.clone(), &reg, needs_weights, Arc::clone(&changed), Arc::clone(&counters));
         let ctx = work::Ctx { session: &session, reg: &reg, asg: &asg, stop, changed: &changed, counters: &counters };
         let result = connect(opts, &reg, &asg).and_then(|end| work::execute(&ctx, end));
         changed.store(true, Ordering::Relaxed);
@@ -116,8 +117,9 @@ fn retryable(s: &tonic::Status) -> bool {
 }
 
 /// Beats every `heartbeat_interval_ms`; sets `changed` when the learner hands out other work,
-/// says stop, or has not answered for `heartbeat_timeout_ms`.
-fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, changed: Arc<AtomicBool>, counters: Arc<ActorCounters>) -> std::thread::JoinHandle<()> {
+/// says stop, or has not answered for `heartbeat_timeout_ms`, or (`needs_weights`) when the
+/// learner's newest policy has not arrived for four heartbeat timeouts.
+fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, needs_weights: bool, changed: Arc<AtomicBool>, counters: Arc<ActorCounters>) -> std::thread::JoinHandle<()> {
     let (id, epoch) = (reg.actor_id, reg.assignment_epoch);
     let interval = Duration::from_millis(reg.heartbeat_interval_ms.max(50) as u64);
     let timeout = Duration::from_millis(reg.heartbeat_timeout_ms.max(200) as u64);
@@ -130,9 +132,10 @@ fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, cha
             match session.heartbeat(id, epoch, v, steps) {
                 Ok(r) if r.keep_running && r.assignment_epoch == epoch => {
                     last_ok = Instant::now();
-                    // Weights that never arrive (a lost publication): registering again makes
-                    // a fresh subscription, which gets the newest at once.
-                    if v > 0 && r.latest_policy_version > v {
+                    // Weights that never arrive (a lost publication), also the first ones of an
+                    // assignment: registering again makes a fresh subscription and transport,
+                    // which gets the newest at once.
+                    if needs_weights && r.latest_policy_version > v {
                         let since = *behind_since.get_or_insert_with(Instant::now);
                         if since.elapsed() > 4 * timeout {
                             tracing::warn!(have = v, latest = r.latest_policy_version, "the newest weights have not arrived; registering again");

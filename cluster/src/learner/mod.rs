@@ -8,6 +8,7 @@ pub mod control;
 pub(crate) mod inbox;
 mod phases;
 mod progress;
+mod reward_versions;
 mod stage2_reward;
 pub mod storage;
 
@@ -59,6 +60,7 @@ pub struct LearnerOptions {
 pub struct LearnerMetrics {
     pub m: pnp_telemetry::Metrics,
     pub dropped_chunks: pnp_telemetry::CounterFamily,
+    pub stale_labelled: pnp_telemetry::Counter,
     pub updates: pnp_telemetry::Counter,
     pub policy_version: pnp_telemetry::Gauge,
     pub diag: pnp_telemetry::GaugeFamily,
@@ -72,6 +74,7 @@ impl LearnerMetrics {
         let m = pnp_telemetry::Metrics::new("learner");
         LearnerMetrics {
             dropped_chunks: m.counter_family("learner_dropped_chunks", "chunks dropped by the learner, by reason (stale, duplicate_episode, wrong_length)", "reason"),
+            stale_labelled: m.counter("learner_stale_labelled_transitions", "transitions labelled by a newer reward net than their round's (reward_versions.rs)"),
             updates: m.counter("learner_updates", "PPO updates"),
             policy_version: m.gauge("learner_policy_version", "newest policy version published"),
             diag: m.gauge_family("learner_update", "diagnostics of the last update (PPO, discriminator, speed, policy lag)", "name"),

@@ -37,6 +37,7 @@ use tch::{Device, Kind, Tensor};
 use super::actors::Actors;
 use super::inbox::Inbox;
 use super::progress::Progress;
+use super::reward_versions::{staleness, RewardNetLedger};
 use super::stage2_reward::{calibrate, Calibration, Weights};
 
 
@@ -257,10 +258,20 @@ fn bc(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
 
 /// How a phase labels a rollout's rewards and what it does after each PPO update.
 trait Rewards {
-    /// Per chunk, one reward per step.
-    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Vec<Vec<f32>>>;
+    /// Per chunk, one reward per step, and the reward net they come from.
+    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Labels>;
     /// After the update that produced `policy_blob`; returns diagnostics to log.
     fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>>;
+    /// The reward net in force now (0: none, or frozen nets).
+    fn reward_net_version(&self) -> u64 {
+        0
+    }
+}
+
+/// A round's rewards: per chunk, one per step; and the version of the net that labelled them.
+struct Labels {
+    rewards: Vec<Vec<f32>>,
+    reward_net_version: u64,
 }
 
 struct Training {
@@ -366,6 +377,9 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     ctx.actors.assign(ctx.assignment(phase, &env, work), 0);
     let mut blob = ctx.policy_blob(&ppo)?;
     publish(ctx, &blob)?;
+    let mut ledger = RewardNetLedger::default();
+    ledger.record(ctx.policy_version, rewards.reward_net_version());
+    let mut stale_total = 0u64;
     let mut last: Option<UpdateStats> = None;
     let (mut episodes, mut successes) = (0u64, 0u64);
     let t0 = Instant::now();
@@ -373,7 +387,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     let steps0 = ppo.counters.num_timesteps;
     while ppo.counters.num_timesteps < t.total {
         let t_wait = Instant::now();
-        let Some(chunks) = gather_round(ctx, cfg.num_envs, cfg.num_steps, max_lag, &blob)? else {
+        let Some(mut chunks) = gather_round(ctx, cfg.num_envs, cfg.num_steps, max_lag, &blob)? else {
             save_checkpoint(ctx, phase, &ppo)?;
             return Ok(None);
         };
@@ -391,7 +405,11 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         }
         let wait_s = t_wait.elapsed().as_secs_f64();
         let t_busy = Instant::now();
-        let labels = rewards.label(ctx, &chunks, &blob)?;
+        ledger.stamp(&mut chunks);
+        let Labels { rewards: labels, reward_net_version: labelled_by } = rewards.label(ctx, &chunks, &blob)?;
+        let stale = staleness(&chunks, labelled_by);
+        stale_total += stale.stale_transitions;
+        ctx.metrics.stale_labelled.inc_by(stale.stale_transitions);
         let label_s = t_busy.elapsed().as_secs_f64();
         let mut buf = assemble(&ppo, &chunks, &labels);
         ppo.counters.num_timesteps += buf.len() as u64;
@@ -406,6 +424,8 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         publish(ctx, &blob)?;
         let update_s = t_busy.elapsed().as_secs_f64() - label_s;
         let mut diag = rewards.after_update(ctx, &blob)?;
+        ledger.record(ctx.policy_version, rewards.reward_net_version());
+        ledger.forget_before(ctx.policy_version.saturating_sub(max_lag));
         let busy_s = t_busy.elapsed().as_secs_f64();
         busy_total += busy_s;
         let lag = chunks.iter().map(|c| (ctx.policy_version - 1).saturating_sub(c.meta.policy_version) as f64).sum::<f64>() / chunks.len() as f64;
@@ -422,6 +442,8 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
             ("success_rate".into(), if episodes == 0 { f64::NAN } else { successes as f64 / episodes as f64 }),
             ("env_steps_per_s".into(), sps),
             ("policy_lag".into(), lag),
+            ("reward_net_lag".into(), stale.mean_lag),
+            ("stale_labelled_transitions".into(), stale.stale_transitions as f64),
             // Where a round's time goes: waiting for the actors' chunks, labelling rewards,
             // the PPO update, the rest (discriminator training, publishing).
             ("time/wait_s".into(), wait_s),
@@ -450,6 +472,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         "updates": ppo.counters.num_updates,
         "policy_version": ctx.policy_version,
         "episodes": episodes,
+        "stale_labelled_transitions": stale_total,
         "success_rate": if episodes == 0 { serde_json::Value::Null } else { (successes as f64 / episodes as f64).into() },
         "last_update": last,
     });
@@ -582,7 +605,7 @@ fn not_open(e: &anyhow::Error) -> bool {
 }
 
 impl Rewards for AirlRewards {
-    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
+    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], policy_blob: &[u8]) -> anyhow::Result<Labels> {
         let encoded = chunks.iter().map(|c| c.encode()).collect::<Result<Vec<_>, _>>()?;
         let kind = self.kind;
         // The round's id is the version of the blob it carries: unique within the phase and
@@ -596,7 +619,11 @@ impl Rewards for AirlRewards {
         if r.rewards.len() != t * chunks.len() {
             bail!("the discriminator returned {} rewards for {} steps", r.rewards.len(), t * chunks.len());
         }
-        Ok(r.rewards.chunks(t).map(|c| c.to_vec()).collect())
+        Ok(Labels { rewards: r.rewards.chunks(t).map(|c| c.to_vec()).collect(), reward_net_version: r.reward_net_version })
+    }
+
+    fn reward_net_version(&self) -> u64 {
+        self.reward_net_version
     }
 
     fn after_update(&mut self, ctx: &RunCtx, policy_blob: &[u8]) -> anyhow::Result<Vec<(String, f64)>> {
@@ -645,7 +672,7 @@ fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
     let seed = ctx.spec.seeds.of(phase);
     let info = retry(ctx, "opening the discriminator phase", || disc.open_phase(ctx.run_id, kind, ctx.hash, &ctx.spec.airl, ctx.spec.ppo.gamma, seed, &demos))?;
     tracing::info!(run = ctx.run_id, phase = phase.as_str(), resumed = info.resumed, "discriminator phase open");
-    let mut rewards = AirlRewards { disc, kind, reward_net_version: 0, demos, seed };
+    let mut rewards = AirlRewards { disc, kind, reward_net_version: info.reward_net_version, demos, seed };
     let init = warm_start(ctx, phase)?;
     let Some((_, mut summary)) = train_rounds(ctx, Training { phase, total, start, init }, &mut rewards)? else { return Ok(PhaseEnd::Stopped) };
     let (version, blob) = rewards.call(ctx, "fetching the reward net", |d| d.reward_net(ctx.run_id, kind))?.context("the discriminator has no trained reward net")?;
@@ -678,7 +705,7 @@ struct Stage2Rewards {
 const CALIBRATION: &str = "stage2/calibration.json";
 
 impl Rewards for Stage2Rewards {
-    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], _: &[u8]) -> anyhow::Result<Vec<Vec<f32>>> {
+    fn label(&mut self, ctx: &RunCtx, chunks: &[RolloutChunk], _: &[u8]) -> anyhow::Result<Labels> {
         let s2 = &ctx.spec.stage2;
         let d = ctx.layout.dim();
         let g = |n: &Option<(tch::nn::VarStore, pnp_common::nets::RewardNet)>, c: &RolloutChunk| -> Vec<f32> {
@@ -701,7 +728,7 @@ impl Rewards for Stage2Rewards {
             self.calibration = Some(cal);
         }
         let w = Weights::new(s2, self.calibration.as_ref());
-        Ok(chunks
+        let rewards = chunks
             .iter()
             .zip(&terms)
             .map(|(c, (gp, gl))| {
@@ -712,7 +739,9 @@ impl Rewards for Stage2Rewards {
                     })
                     .collect()
             })
-            .collect())
+            .collect();
+        // The nets are frozen: version 0 throughout.
+        Ok(Labels { rewards, reward_net_version: 0 })
     }
 
     fn after_update(&mut self, _: &RunCtx, _: &[u8]) -> anyhow::Result<Vec<(String, f64)>> {
