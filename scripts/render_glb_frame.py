@@ -2,7 +2,7 @@
 """Draws one frame of a `pnp render --glb` replay to a PNG, headless, and prints a JSON summary.
 
     python scripts/render_glb_frame.py REPLAY.glb --frame K|grip|release|last --out FRAME.png
-                                       [--view iso|front|side|top] [--around gripper|cell] [--xray pallet]
+                                       [--view iso|front|side|top] [--around gripper|cell] [--xray pallet] [--dpi 110]
 
 The file is read on its own terms, as any glTF viewer would: the GLB chunks, the accessors, the
 node tree from the scene's roots (the root node `cell` turns the cell's z up into glTF's y up),
@@ -131,6 +131,7 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--view", default="iso", choices=sorted(VIEWS))
     ap.add_argument("--around", default="cell", choices=["cell", "gripper"])
+    ap.add_argument("--dpi", type=int, default=110)
     ap.add_argument("--xray", default="", help="node kinds drawn see-through, comma-separated (pallet, link, ...)")
     args = ap.parse_args()
 
@@ -180,7 +181,7 @@ def main():
         lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
         c, half = (lo + hi) / 2, (hi - lo).max() / 2
 
-    fig = plt.figure(figsize=(10, 8), dpi=110)
+    fig = plt.figure(figsize=(10, 8), dpi=args.dpi)
     ax = fig.add_subplot(projection="3d")
     # Triangles past the axes' limits are left out (what a zoomed view crops).
     ax.add_collection3d(Poly3DCollection(tris, facecolors=fc, edgecolors="none", axlim_clip=True))

@@ -110,9 +110,10 @@ enum Command {
         what: BenchWhat,
     },
     /// Pictures of one episode: the cell from above and from the side with the flange's path, and
-    /// the stage flag and errors over time.
+    /// the stage flag and errors over time (`--out DIR`); and its 3-D replay as glTF 2.0 binary
+    /// (`--glb FILE`, docs/replays.md).
     Render {
-        /// `expert`, or a saved policy file (its mean action).
+        /// `expert`, or a saved policy file, `.pt` or `.onnx` (its mean action).
         #[arg(long, default_value = "expert")]
         policy: String,
         #[arg(long, default_value = "smooth")]
@@ -122,8 +123,13 @@ enum Command {
         /// `absolute` or `delta` (as for `pnp eval`, whose default it shares).
         #[arg(long)]
         action_mode: Option<String>,
+        /// Folder for top.png, side.png, timeline.png and trace.csv.
         #[arg(long)]
-        out: PathBuf,
+        out: Option<PathBuf>,
+        /// The 3-D replay: links, gripper, pallets, targets, one keyframe per step, gripper state,
+        /// contact force and joint angles per step in its extras.
+        #[arg(long)]
+        glb: Option<PathBuf>,
     },
     /// Write a saved policy in a format other tools run.
     Export {
@@ -564,12 +570,32 @@ fn run(cli: Cli) -> Result<()> {
                 println!("wrote {}", f.display());
             }
         }
-        Command::Render { policy, scenario: s, seed, action_mode, out } => {
+        Command::Render { policy, scenario: s, seed, action_mode, out, glb } => {
+            if out.is_none() && glb.is_none() {
+                bail!("nothing to write: give --out DIR (the pictures) and/or --glb FILE (the 3-D replay)");
+            }
             let seed = seed_arg(seed)?;
             let mut cfg = scenario(&s)?;
             set_action_mode(&mut cfg, action_mode.as_deref())?;
             let (trace, info) = if policy == "expert" {
                 pnp_actor::trace::trace_expert_episode(cfg, seed)?
+            } else if onnx::is_onnx(std::path::Path::new(&policy)) {
+                let mut p = onnx::OnnxPolicy::load(std::path::Path::new(&policy))?;
+                if action_mode.is_none() {
+                    set_action_mode(&mut cfg, Some(&p.action_mode))?;
+                }
+                cfg.task.obs_layout = p.layout.clone();
+                let mut failed = None;
+                let traced = pnp_actor::trace::trace_episode(cfg, seed, &policy, |_, obs, _| {
+                    p.act(obs).unwrap_or_else(|e| {
+                        failed.get_or_insert(e);
+                        vec![0.0; pnp_actor::task::ACT_DIM]
+                    })
+                })?;
+                if let Some(e) = failed {
+                    return Err(e.context(format!("running {policy}")));
+                }
+                traced
             } else {
                 let path = std::path::Path::new(&policy);
                 if action_mode.is_none()
@@ -582,7 +608,14 @@ fn run(cli: Cli) -> Result<()> {
                 let d = layout.dim() as i64;
                 pnp_actor::trace::trace_episode(cfg, seed, &policy, |_, obs, _| policy_mean(&net, obs, d))?
             };
-            let files = pnp_actor::render::render_episode(&trace, &out)?;
+            let mut files = match &out {
+                Some(dir) => pnp_actor::render::render_episode(&trace, dir)?,
+                None => Vec::new(),
+            };
+            if let Some(f) = glb {
+                pnp_actor::replay::write_glb(&trace, &f)?;
+                files.push(f);
+            }
             for f in &files {
                 println!("{}", f.display());
             }
