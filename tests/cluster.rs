@@ -306,6 +306,12 @@ fn end_to_end(transport: &str) {
     }
     assert_eq!(phase(&r, "airl-pick").env_steps, 512);
     assert_eq!(phase(&r, "stage2").updates, 2);
+    // A synchronous run labels every transition with its own round's reward net.
+    let csv = std::fs::read_to_string(c.runs().join(&run_id).join("logs/scalars.csv")).unwrap();
+    for p in ["airl-pick", "airl-place", "stage2"] {
+        let stale = scalar_series(&csv, &format!("{p}/stale_labelled_transitions"));
+        assert!(!stale.is_empty() && stale.iter().all(|s| *s == 0.0), "{p}: {stale:?}");
+    }
     let names: Vec<String> = verify_artifacts(&c.runs(), &run_id).into_iter().map(|(n, _)| n).collect();
     for want in ["demos/pick.safetensors", "demos/place.safetensors", "bc/policy.pt", "airl-pick/policy.pt", "airl-pick/reward-net.safetensors", "airl-place/reward-net.safetensors", "stage2/policy.pt", "stage2/calibration.json", "eval/report.json"] {
         assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
@@ -595,6 +601,11 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_saved_is_touched() {
     assert_eq!(status_name(r.status), "stopped");
 }
 
+/// One tag's values from a run's `scalars.csv`, in order.
+fn scalar_series(csv: &str, tag: &str) -> Vec<f64> {
+    csv.lines().filter(|l| l.contains(&format!(",{tag},"))).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect()
+}
+
 #[test]
 fn an_async_run_with_two_actors_keeps_the_policy_lag_bounded() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -609,9 +620,16 @@ fn an_async_run_with_two_actors_keeps_the_policy_lag_bounded() {
     assert_eq!(status_name(r.status), "completed", "{}", c.logs());
     assert_eq!(phase(&r, "airl-pick").env_steps, rounds * 256 * 2);
     let csv = std::fs::read_to_string(c.runs().join(&run.run_id).join("logs/scalars.csv")).unwrap();
-    let lags: Vec<f64> = csv.lines().filter(|l| l.contains(",airl-pick/policy_lag,")).map(|l| l.rsplit(',').next().unwrap().parse().unwrap()).collect();
+    let lags = scalar_series(&csv, "airl-pick/policy_lag");
     assert_eq!(lags.len() as u64, rounds, "{csv}");
     assert!(lags.iter().all(|l| (0.0..=1.0).contains(l)), "policy lag out of bounds: {lags:?}");
+    // Exactly the transitions of lagging chunks were labelled by a newer reward net than their
+    // round's, and counted so (reward_versions.rs): per round, stale = lag x 512 steps.
+    let stale = scalar_series(&csv, "airl-pick/stale_labelled_transitions");
+    assert_eq!(stale.len(), lags.len(), "{csv}");
+    for (s, l) in stale.iter().zip(&lags) {
+        assert_eq!(*s, (l * 512.0).round(), "stale {stale:?} against lags {lags:?}");
+    }
     // Both actors' workcells made it into the rounds.
     assert!(c.log("learner").matches("actor registered").count() >= 2);
 }
