@@ -31,14 +31,15 @@ import time
 
 
 class Relay:
-    def __init__(self, to_host, to_port, delay_s, max_queued):
+    def __init__(self, to_host, to_port, delay_s, max_queued, trace=None):
+        self.trace = trace
         self.to_host, self.to_port = to_host, to_port
         self.delay_s = delay_s
         self.max_queued = max_queued
         self.connections = 0
         self.bytes = 0
 
-    async def pump(self, reader, writer, name):
+    async def pump(self, reader, writer, name, conn):
         """Reads from `reader`, writes to `writer` each read `delay` after it was read."""
         queue = asyncio.Queue()
         room = asyncio.Semaphore(max(1, self.max_queued // 65536))
@@ -48,6 +49,8 @@ class Relay:
                 while True:
                     await room.acquire()
                     data = await reader.read(65536)
+                    if self.trace:
+                        self.trace.write(f"{time.time():.6f} {conn} {name} {len(data)}\n")
                     queue.put_nowait((time.monotonic() + self.delay_s, data))
                     if not data:
                         return
@@ -89,7 +92,7 @@ class Relay:
             c_writer.transport.abort()
             return
         nodelay(u_writer)
-        await asyncio.gather(self.pump(c_reader, u_writer, "up"), self.pump(u_reader, c_writer, "down"), return_exceptions=True)
+        await asyncio.gather(self.pump(c_reader, u_writer, "up", self.connections), self.pump(u_reader, c_writer, "down", self.connections), return_exceptions=True)
         for w in (c_writer, u_writer):
             w.close()
 
@@ -112,8 +115,9 @@ async def main():
     p.add_argument("--delay-ms", type=float, default=0.0, help="one-way delay added in each direction")
     p.add_argument("--max-queued-mb", type=float, default=16.0, help="bytes held per direction before reading pauses")
     p.add_argument("--exit-on-stdin-eof", action="store_true")
+    p.add_argument("--trace", help="append `unix_time connection up|down bytes` for every read to this file")
     a = p.parse_args()
-    relay = Relay(*host_port(a.to), a.delay_ms / 1000.0, int(a.max_queued_mb * 1024 * 1024))
+    relay = Relay(*host_port(a.to), a.delay_ms / 1000.0, int(a.max_queued_mb * 1024 * 1024), open(a.trace, "a", buffering=1) if a.trace else None)
     lhost, lport = host_port(a.listen)
     server = await asyncio.start_server(relay.handle, lhost, lport, reuse_address=True)
     print(f"ready {lhost}:{server.sockets[0].getsockname()[1]}", flush=True)

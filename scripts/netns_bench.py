@@ -49,8 +49,9 @@ def free_port(host):
 
 
 class World:
-    def __init__(self, bin_path, keep):
+    def __init__(self, bin_path, keep, trace=False):
         self.bin = bin_path
+        self.trace = trace
         self.keep = keep
         self.dir = Path(tempfile.mkdtemp(prefix="pnp-netns-bench-"))
         self.procs = {}
@@ -120,7 +121,8 @@ class World:
             port = self.actor_port
             if delay is not None:
                 p = self.spawn(f"relay-{i}", [sys.executable, str(ROOT / "scripts/delay_relay.py"), "--listen", f"{self.learner_addr}:0",
-                                              "--to", f"{self.learner_addr}:{self.actor_port}", "--delay-ms", str(delay)], stdout=subprocess.PIPE)
+                                              "--to", f"{self.learner_addr}:{self.actor_port}", "--delay-ms", str(delay)]
+                               + (["--trace", str(self.dir / f"relay-{i}.trace")] if self.trace else []), stdout=subprocess.PIPE)
                 line = p.stdout.readline().decode().strip()
                 port = int(line.rsplit(":", 1)[1])
             self.spawn(f"actor-{i}", [str(self.bin), "actor", "--learner", f"https://{self.learner_addr}:{port}", "--name", f"actor-{i}",
@@ -194,6 +196,25 @@ def measure(w, spec_path, timeout_s):
     }
 
 
+def summary(results, delays):
+    """Per delay, the median over passes of steady env steps/s and round time."""
+    out = []
+    for d in delays:
+        key = "direct" if d is None else d
+        rs = [r for r in results if r["one_way_delay_ms"] == key]
+        if rs:
+            out.append({
+                "one_way_delay_ms": key,
+                "passes": len(rs),
+                "env_steps_per_s_steady": round(statistics.median(r["env_steps_per_s_steady"] for r in rs), 1),
+                "env_steps_per_s_min_max": [min(r["env_steps_per_s_steady"] for r in rs), max(r["env_steps_per_s_steady"] for r in rs)],
+                "round_s": round(statistics.median(r["round_s"] for r in rs), 3),
+                "wait_s": round(statistics.median(r["wait_s"] for r in rs), 3),
+                "update_s": round(statistics.median(r["update_s"] for r in rs), 3),
+            })
+    return out
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--bin", default=os.environ.get("PNP_BIN", str(ROOT / "target/release/pnp")))
@@ -205,12 +226,13 @@ def main():
     p.add_argument("--warmup", type=int, default=1, help="runs before the first measured one, not recorded (the first run of a learner pays start-up costs)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--keep", action="store_true", help="keep the temp dir (logs, runs)")
+    p.add_argument("--trace", action="store_true", help="the relays log every read (relay-N.trace in the kept dir)")
     a = p.parse_args()
     if os.geteuid() != 0:
         sys.exit("netns_bench.py needs root (network namespaces)")
     delays = [None if d.strip() == "direct" else float(d) for d in a.delays.split(",")]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    w = World(Path(a.bin), a.keep)
+    w = World(Path(a.bin), a.keep or a.trace, a.trace)
     results = []
     try:
         w.start_cluster()
@@ -220,7 +242,9 @@ def main():
             w.start_actors(delays[0])
             measure(w, spec_path, 600)
         for rep in range(a.repeat):
-            for d in delays:
+            # Each pass starts one delay later, so slow drift in the machine's load spreads
+            # over every delay instead of landing on one.
+            for d in delays[rep % len(delays):] + delays[:rep % len(delays)]:
                 w.start_actors(d)
                 r = {"one_way_delay_ms": "direct" if d is None else d, "pass": rep, **measure(w, spec_path, 600)}
                 results.append(r)
@@ -237,6 +261,7 @@ def main():
         "cpus": os.cpu_count(),
         "load_avg_at_end": os.getloadavg(),
         "results": results,
+        "median": summary(results, delays),
     }
     print(json.dumps(out, indent=1) if a.json else json.dumps(out))
 
