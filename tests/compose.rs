@@ -1,7 +1,8 @@
 //! End to end through containers: the image from `deploy/build-image.sh`, the cluster of
 //! `deploy/compose.yaml` (learner, discriminator, one actor), a small run started from the host
-//! with `pnp ctl`, the actor's process killed mid-run, the restarted actor rejoining, and the run
-//! reaching `completed`. Always ends with `compose down -v` (a guard's `Drop`, also on failure).
+//! with `pnp ctl`, the actor's process killed mid-run, the restarted actor rejoining, the
+//! discriminator's and then the learner's container killed and started again, and the run
+//! reaching `completed` with every step counted once. Always ends with `compose down -v` (a guard's `Drop`, also on failure).
 //!
 //! Needs Docker with Compose (`docker compose` or `docker-compose`); it builds the image from
 //! this test's own `pnp` binary under the tag `pnp:e2e` (reused while the binary is unchanged).
@@ -340,6 +341,44 @@ fn compose_cluster_runs_and_survives_an_actor_crash() {
         std::thread::sleep(Duration::from_millis(500));
     }
 
+    // Whole containers killed (`docker kill`: SIGKILL to the container, which the restart
+    // policy leaves down, as a lost host would), then started again as an operator would: the
+    // discriminator resumes its phase, the learner the run, each from its checkpoint.
+    for svc in ["discriminator", "learner"] {
+        let id = cluster.container(svc);
+        let (st, out) = ctl.status(&run_id);
+        if st.status == "completed" {
+            panic!("the run completed before the {svc} container could be killed; lengthen the spec: {out}");
+        }
+        // A started container may publish its ports on other host ports: looked up each time.
+        let updates = || {
+            let addr = cluster.ok(&["port", "learner", "9101"], Duration::from_secs(30)).trim().to_string();
+            http_get(&addr, "/metrics").and_then(|m| metric(&m, "pnp_learner_updates_total")).unwrap_or(0.0)
+        };
+        // The learner's counter starts again from 0 in a new process.
+        let before = if svc == "learner" { 0.0 } else { updates() };
+        log(start, &format!("docker kill {svc}"));
+        let o = run(Command::new("docker").args(["kill", &id]), Duration::from_secs(60));
+        assert!(o.status.success(), "docker kill {svc}: {}", text(&o));
+        assert_ne!(docker_inspect(&id, "{{.State.Status}}"), "running", "{svc} still running after docker kill");
+        std::thread::sleep(Duration::from_secs(2));
+        let o = run(Command::new("docker").args(["start", &id]), Duration::from_secs(60));
+        assert!(o.status.success(), "docker start {svc}: {}", text(&o));
+        // The run goes on: the learner answers and its updates count up again.
+        let deadline_back = Instant::now() + Duration::from_secs(180);
+        loop {
+            let back = ctl.run(&["health"]).status.success() && updates() > before;
+            let (st, out) = if back { ctl.status(&run_id) } else { (RunState { status: String::new(), pick_running: false }, String::new()) };
+            if back && (st.pick_running || st.status == "completed") {
+                break;
+            }
+            assert!(!matches!(st.status.as_str(), "failed" | "stopped"), "the run ended after the {svc} container was killed: {out}");
+            assert!(Instant::now() < deadline_back, "no progress after the {svc} container was started again: {out}");
+            std::thread::sleep(Duration::from_millis(500));
+        }
+        log(start, &format!("{svc} back; the run goes on"));
+    }
+
     let (final_state, final_out) = loop {
         let (st, out) = ctl.status(&run_id);
         if matches!(st.status.as_str(), "completed" | "failed" | "stopped") {
@@ -357,11 +396,14 @@ fn compose_cluster_runs_and_survives_an_actor_crash() {
     let over_shm = actor_logs.matches("sending over iceoryx2").count();
     assert!(over_shm >= 2, "the actor should send over iceoryx2 before and after its restart ({over_shm} times):\n{actor_logs}");
 
-    // The learner and the discriminator never restarted; the actor did, once.
-    for svc in ["learner", "discriminator"] {
-        let id = cluster.container(svc);
-        assert_eq!(docker_inspect(&id, "{{.RestartCount}}"), "0", "{svc} restarted");
-    }
+    // Every step of airl-pick was counted once, across an actor crash and two container kills.
+    let v: serde_json::Value = serde_json::from_str(final_out.trim()).unwrap();
+    let run = if v.get("run").is_some() { &v["run"] } else { &v };
+    let pick = run["phases"].as_array().unwrap().iter().find(|p| p["name"].as_str().or(p["phase"].as_str()) == Some("airl-pick")).unwrap();
+    assert_eq!(pick["env_steps"].as_u64(), Some(32_768), "{final_out}");
+    // The killed learner resumed the run from a checkpoint.
+    let learner_logs = cluster.ok(&["logs", "--no-color", "learner"], Duration::from_secs(60));
+    assert!(learner_logs.contains("resuming from checkpoint"), "the restarted learner did not resume from a checkpoint:\n{learner_logs}");
     drop(cluster);
     log(start, "compose down -v done");
 }
