@@ -221,6 +221,26 @@ enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Many actors for minutes: chunk accounts (every chunk used or dropped with a reason),
+    /// memory and open files of every process, and the control API's latency under the load
+    /// (docs/cluster.md).
+    Load {
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        #[arg(long, default_value_t = 8)]
+        actors: usize,
+        /// Workcells per actor.
+        #[arg(long, default_value_t = 4)]
+        workcells: usize,
+        /// Between the learner and the actors: iceoryx2 or grpc.
+        #[arg(long, default_value = "iceoryx2")]
+        transport: String,
+        /// Where the run goes (default: a temporary folder, removed afterwards).
+        #[arg(long)]
+        runs: Option<std::path::PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Rollout-chunk throughput and latency over iceoryx2 and gRPC, and weight-broadcast latency.
     Transport {
         #[arg(long)]
@@ -550,6 +570,25 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", if json { serde_json::to_string(&r)? } else { serde_json::to_string_pretty(&r)? });
             if !r.completed || r.lost > 0 || r.double_counted > 0 {
                 bail!("the soak found problems: {}", r.problems.join("; "));
+            }
+        }
+        Command::Bench { what: BenchWhat::Load { minutes, actors, workcells, transport, runs, json } } => {
+            if !matches!(transport.as_str(), "iceoryx2" | "grpc") {
+                bail!("--transport must be iceoryx2 or grpc, got `{transport}`");
+            }
+            if !(minutes > 0.0 && minutes.is_finite()) {
+                bail!("--minutes must be a positive number, got {minutes}");
+            }
+            if !(1..=16).contains(&actors) || !(1..=64).contains(&workcells) {
+                bail!("--actors must be 1 to 16 and --workcells 1 to 64, got {actors} and {workcells}");
+            }
+            let tmp = tempfile::tempdir()?;
+            let runs_dir = runs.unwrap_or_else(|| tmp.path().join("runs"));
+            let opts = pnp_cluster::load::LoadOptions { exe: std::env::current_exe()?, minutes, actors, workcells, transport, runs_dir };
+            let r = pnp_cluster::load::load(&opts)?;
+            println!("{}", if json { serde_json::to_string(&r)? } else { serde_json::to_string_pretty(&r)? });
+            if r.unaccounted != 0 {
+                bail!("{} chunks were received and neither used nor counted as dropped", r.unaccounted);
             }
         }
         Command::Bench { what: BenchWhat::Transport { json } } => {

@@ -301,6 +301,21 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
 
 /// Starts discriminator, learner and `actors` actors; returns once the control API answers.
 pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str, log_format: &str) -> anyhow::Result<Cluster> {
+    Ok(start_cluster_serving_metrics(exe, runs_dir, actors, transport, log_format, false)?.0)
+}
+
+/// As [`start_cluster`]; with `metrics`, the learner and each actor also serve Prometheus
+/// metrics on a free loopback port, returned as `(role, address)` (learner first).
+pub fn start_cluster_serving_metrics(exe: &Path, runs_dir: &Path, actors: usize, transport: &str, log_format: &str, metrics: bool) -> anyhow::Result<(Cluster, Vec<(String, String)>)> {
+    let mut served = Vec::new();
+    let mut metrics_arg = |role: &str| -> anyhow::Result<Vec<String>> {
+        if !metrics {
+            return Ok(Vec::new());
+        }
+        let addr = format!("127.0.0.1:{}", free_port()?);
+        served.push((role.to_string(), addr.clone()));
+        Ok(vec!["--metrics-listen".into(), addr])
+    };
     std::fs::create_dir_all(runs_dir)?;
     let logs = runs_dir.join("cluster-logs");
     std::fs::create_dir_all(&logs)?;
@@ -347,13 +362,16 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
     if transport == "iceoryx2" {
         learner.extend(["--shm-namespace".into(), ns.clone()]);
     }
+    learner.extend(metrics_arg("learner")?);
     spawn(&mut cluster, "learner", learner)?;
     let actor_transport = if transport == "iceoryx2" { "iceoryx2" } else { "grpc" };
     for i in 0..actors {
+        let extra = metrics_arg(&format!("actor-{i}"))?;
         spawn(
             &mut cluster,
             &format!("actor-{i}"),
-            vec![
+            [
+                vec![
                 "actor".into(),
                 "--learner".into(),
                 format!("http://127.0.0.1:{actor}"),
@@ -363,7 +381,10 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
                 actor_transport.into(),
                 "--log-format".into(),
                 lf.clone(),
-            ],
+                ],
+                extra,
+            ]
+            .concat(),
         )?;
     }
     let t0 = Instant::now();
@@ -387,7 +408,7 @@ pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    Ok(cluster)
+    Ok((cluster, served))
 }
 
 /// Which run this job drives: `Some(id)` to go on with an interrupted or stopped one, `None` to

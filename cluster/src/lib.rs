@@ -17,6 +17,7 @@ pub mod bench;
 pub mod ctl;
 pub mod embedded;
 pub mod learner;
+pub mod load;
 pub mod soak;
 pub mod token;
 

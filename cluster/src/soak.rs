@@ -132,7 +132,7 @@ fn progress_line(line: &str) -> Option<(String, u64)> {
 }
 
 /// The processes of the cluster under `parent` (`pnp train`): pid and role.
-fn roles_of(parent: u32) -> Vec<(u32, String)> {
+pub(crate) fn roles_of(parent: u32) -> Vec<(u32, String)> {
     let mut out = Vec::new();
     let Ok(dir) = std::fs::read_dir("/proc") else { return out };
     for e in dir.flatten() {
@@ -173,12 +173,22 @@ fn usage(pid: u32) -> Option<(u64, u64)> {
 const WARM_UP: Duration = Duration::from_secs(20);
 
 #[derive(Default)]
-struct Sampler {
+pub(crate) struct Sampler {
     procs: BTreeMap<u32, Incarnation>,
 }
 
+/// Per role (learner, discriminator, actor): the most resident memory (MB) and open files any
+/// process had, and the most one grew from its first sample after [`WARM_UP`] to its last.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Usage {
+    pub rss_mb_max: BTreeMap<String, f64>,
+    pub rss_growth_mb_max: BTreeMap<String, f64>,
+    pub open_files_max: BTreeMap<String, u64>,
+    pub open_files_growth_max: BTreeMap<String, i64>,
+}
+
 impl Sampler {
-    fn sample(&mut self, pid: u32, role: &str) {
+    pub(crate) fn sample(&mut self, pid: u32, role: &str) {
         let Some(u) = usage(pid) else { return };
         let p = self.procs.entry(pid).or_insert_with(|| Incarnation { role: role.to_string(), first: None, last: u, seen_since: Instant::now() });
         p.last = u;
@@ -188,6 +198,12 @@ impl Sampler {
     }
 
     fn report(&self, r: &mut SoakReport) {
+        let u = self.usage();
+        (r.rss_mb_max, r.rss_growth_mb_max, r.open_files_max, r.open_files_growth_max) = (u.rss_mb_max, u.rss_growth_mb_max, u.open_files_max, u.open_files_growth_max);
+    }
+
+    pub(crate) fn usage(&self) -> Usage {
+        let mut r = Usage::default();
         for p in self.procs.values() {
             let role = role_kind(&p.role).to_string();
             let rss = r.rss_mb_max.entry(role.clone()).or_default();
@@ -201,6 +217,7 @@ impl Sampler {
                 *f = (*f).max(p.last.1 as i64 - first.1 as i64);
             }
         }
+        r
     }
 }
 

@@ -60,6 +60,16 @@ fn degradation(what: &'static str) -> impl Fn(iceoryx2::port::DegradationCause, 
     }
 }
 
+/// Sleeps on `listener` until a notification or `timeout`. A signal that interrupts the wait
+/// (the process's SIGCHLD, or a SIGTERM its stop flag will see) is a wake-up like any other:
+/// the callers loop and check their deadline.
+fn wait(listener: &Listener<S>, timeout: Duration) -> Result<(), TransportError> {
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(TransportError::shm(format!("wait: {e:?}"))),
+    }
+}
+
 /// How often the learner removes what processes that died left in shared memory.
 const DEAD_NODE_SWEEP: Duration = Duration::from_secs(1);
 
@@ -253,7 +263,7 @@ impl LearnerEnd for ShmLearner {
             // Sleeps until an actor signals a send (or the deadline). A notification sent
             // between `receive` and here is pending, so this returns at once: no lost wake-up.
             let slice = (deadline - now).min(Duration::from_millis(100));
-            self.ready.timed_wait(|_| {}, slice).map_err(|e| TransportError::shm(format!("wait: {e:?}")))?;
+            wait(&self.ready, slice)?;
         }
     }
 
@@ -438,7 +448,7 @@ impl ActorEnd for ShmActor {
             if now >= deadline {
                 return Ok(None);
             }
-            self.weights_ready.timed_wait(|_| {}, deadline - now).map_err(|e| TransportError::shm(format!("wait: {e:?}")))?;
+            wait(&self.weights_ready, deadline - now)?;
         }
     }
 

@@ -61,6 +61,8 @@ pub struct LearnerMetrics {
     pub m: pnp_telemetry::Metrics,
     pub dropped_chunks: pnp_telemetry::CounterFamily,
     pub stale_labelled: pnp_telemetry::Counter,
+    pub chunks_received: pnp_telemetry::Counter,
+    pub chunks_used: pnp_telemetry::Counter,
     pub updates: pnp_telemetry::Counter,
     pub policy_version: pnp_telemetry::Gauge,
     pub diag: pnp_telemetry::GaugeFamily,
@@ -73,7 +75,13 @@ impl LearnerMetrics {
     fn new() -> Self {
         let m = pnp_telemetry::Metrics::new("learner");
         LearnerMetrics {
-            dropped_chunks: m.counter_family("learner_dropped_chunks", "chunks dropped by the learner, by reason (stale, duplicate_episode, wrong_length)", "reason"),
+            dropped_chunks: m.counter_family(
+                "learner_dropped_chunks",
+                "chunks taken from the transports and not used, by reason (stale, duplicate_episode, wrong_length, superseded, actor_dropped, over_round, run_stopped)",
+                "reason",
+            ),
+            chunks_received: m.counter("learner_chunks_received", "chunks taken from the transports by a phase (each is then used or dropped with a reason)"),
+            chunks_used: m.counter("learner_chunks_used", "chunks that went into a PPO round, a dataset or an evaluation"),
             stale_labelled: m.counter("learner_stale_labelled_transitions", "transitions labelled by a newer reward net than their round's (reward_versions.rs)"),
             updates: m.counter("learner_updates", "PPO updates"),
             policy_version: m.gauge("learner_policy_version", "newest policy version published"),

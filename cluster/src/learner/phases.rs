@@ -190,9 +190,11 @@ fn collect_episodes(ctx: &RunCtx, n: u64, what: &str) -> anyhow::Result<Option<V
     let mut last_sweep = Instant::now();
     while done < n {
         if (ctx.stop)() {
+            ctx.metrics.dropped_chunks.inc_by("run_stopped", done);
             return Ok(None);
         }
         if let Some(c) = ctx.inbox.recv(Duration::from_millis(100)) {
+            ctx.metrics.chunks_received.inc();
             let i = c.meta.sequence;
             if c.meta.policy_version != 0 {
                 // A training round's chunk (episodes carry version 0): an actor finished a
@@ -214,6 +216,7 @@ fn collect_episodes(ctx: &RunCtx, n: u64, what: &str) -> anyhow::Result<Option<V
             last_sweep = Instant::now();
         }
     }
+    ctx.metrics.chunks_used.inc_by(n);
     Ok(Some(got.into_iter().map(|c| c.expect("all done")).collect()))
 }
 
@@ -505,8 +508,11 @@ fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64, blob:
     let mut got: std::collections::BTreeMap<(u32, u32), RolloutChunk> = Default::default();
     let mut last_sweep = Instant::now();
     let mut live = ctx.actors.sweep();
+    // Every chunk taken here is used or counted as dropped, with its reason.
+    let dropped = |reason: &str, n: usize| ctx.metrics.dropped_chunks.inc_by(reason, n as u64);
     loop {
         if (ctx.stop)() {
+            dropped("run_stopped", got.len());
             return Ok(None);
         }
         let complete = if max_lag == 0 {
@@ -517,19 +523,27 @@ fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64, blob:
         if complete {
             let mut chunks: Vec<RolloutChunk> = got.into_values().collect();
             if max_lag == 0 {
+                let n = chunks.len();
                 chunks.retain(|c| live.contains(&c.meta.actor_id));
+                dropped("actor_dropped", n - chunks.len());
             }
-            chunks.truncate(num_envs.max(chunks.len().min(num_envs)));
+            if chunks.len() > num_envs {
+                dropped("over_round", chunks.len() - num_envs);
+                chunks.truncate(num_envs);
+            }
+            ctx.metrics.chunks_used.inc_by(chunks.len() as u64);
             return Ok(Some(chunks));
         }
         if let Some(c) = ctx.inbox.recv(Duration::from_millis(50)) {
+            ctx.metrics.chunks_received.inc();
             let stale = c.meta.policy_version + max_lag < current || c.meta.policy_version > current;
             if c.rewards.len() != steps {
-                ctx.metrics.dropped_chunks.inc_by("wrong_length", 1);
+                dropped("wrong_length", 1);
             } else if stale {
-                ctx.metrics.dropped_chunks.inc_by("stale", 1);
-            } else {
-                got.insert((c.meta.actor_id, c.meta.env_index), c);
+                dropped("stale", 1);
+            } else if got.insert((c.meta.actor_id, c.meta.env_index), c).is_some() {
+                // A newer chunk of the same workcell (async): the round takes the newest.
+                dropped("superseded", 1);
             }
         }
         if last_sweep.elapsed() > Duration::from_millis(250) {
