@@ -1,7 +1,7 @@
 //! A few minutes of `pnp bench soak` (the longer runs are in docs/cluster.md): training runs
 //! while the learner, the discriminator and the actor are killed at random, and nothing is lost
-//! or counted twice. Over gRPC: over iceoryx2 the soak found a stall after an actor kill (the
-//! restarted actor stops receiving weights; docs/cluster.md), which is open.
+//! or counted twice. Over iceoryx2, the main job's transport (the hour over each transport is in
+//! docs/cluster.md).
 
 use std::process::Command;
 use std::time::Duration;
@@ -13,7 +13,7 @@ fn runs_under_random_kills_complete_with_nothing_lost_or_counted_twice() {
     let dir = tempfile::tempdir().unwrap();
     let ran = support::run(
         Command::new(env!("CARGO_BIN_EXE_pnp"))
-            .args(["bench", "soak", "--minutes", "2.5", "--seed", "3", "--mean-gap", "12", "--transport", "grpc", "--json", "--runs"])
+            .args(["bench", "soak", "--minutes", "2.5", "--seed", "3", "--mean-gap", "12", "--transport", "iceoryx2", "--json", "--runs"])
             .arg(dir.path().join("runs")),
         Duration::from_secs(20 * 60),
     );

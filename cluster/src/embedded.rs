@@ -61,8 +61,8 @@ pub struct Cluster {
 
 /// A role that dies is restarted at most this many times within [`RESTART_WINDOW`]: a role
 /// that keeps dying at once is given up on, one killed now and then is always brought back.
-const MAX_RESTARTS: usize = 5;
-const RESTART_WINDOW: Duration = Duration::from_secs(10 * 60);
+pub(crate) const MAX_RESTARTS: usize = 5;
+pub(crate) const RESTART_WINDOW: Duration = Duration::from_secs(10 * 60);
 
 /// Starts one role of the binary, its output appended to `<logs>/<name>.log`, in its own
 /// process group, with SIGTERM from the kernel if this process dies.

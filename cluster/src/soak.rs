@@ -21,6 +21,8 @@ use anyhow::Context;
 use pnp_common::runspec::{Phase, RunSpec};
 use pnp_learner::registry::{PhaseStatus, RunStatus, RunStore};
 use rand::{Rng, SeedableRng};
+
+use crate::embedded::{MAX_RESTARTS, RESTART_WINDOW};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Exp};
 use serde::Serialize;
@@ -89,6 +91,8 @@ pub struct SoakReport {
     pub restarts: u64,
     /// Runs whose progress stopped for [`STALL`] (stopped and counted as not completed).
     pub stalls: u64,
+    /// Kills skipped because every role had been killed as often as `pnp train` restarts one.
+    pub kills_withheld: u64,
     /// Artifacts missing, damaged, or in only one of the registry and the manifest; phases
     /// short of their updates.
     pub lost: u64,
@@ -306,6 +310,7 @@ fn soak_run(
     });
     let mut next_kill = Instant::now() + next_gap(rng, gaps);
     let mut watch = Watch::default();
+    let mut killed: BTreeMap<String, Vec<Instant>> = BTreeMap::new();
     let mut next_sample = Instant::now();
     // A run left to finish after the deadline gets this long.
     let finish_by = deadline.max(Instant::now()) + Duration::from_secs(15 * 60);
@@ -354,8 +359,19 @@ fn soak_run(
         }
         // Kill only in a PPO phase that is making progress, one kill at a time, before the
         // deadline.
-        if Instant::now() >= next_kill && Instant::now() < deadline && watch.pending.is_none() && watch.in_ppo() && !roles.is_empty() {
-            let (pid, role) = roles[rng.random_range(0..roles.len())].clone();
+        // A role is killed at most as often as `pnp train` restarts one (MAX_RESTARTS within
+        // RESTART_WINDOW): past that the job gives up by design, which is not what a soak tests.
+        let within_budget: Vec<(u32, String)> = roles
+            .iter()
+            .filter(|(_, r)| killed.get(role_kind(r)).is_none_or(|ts: &Vec<Instant>| ts.iter().filter(|t| t.elapsed() < RESTART_WINDOW).count() < MAX_RESTARTS))
+            .cloned()
+            .collect();
+        if Instant::now() >= next_kill && Instant::now() < deadline && watch.pending.is_none() && watch.in_ppo() && within_budget.is_empty() && !roles.is_empty() {
+            report.kills_withheld += 1;
+            next_kill = Instant::now() + next_gap(rng, gaps);
+        }
+        if Instant::now() >= next_kill && Instant::now() < deadline && watch.pending.is_none() && watch.in_ppo() && !within_budget.is_empty() {
+            let (pid, role) = within_budget[rng.random_range(0..within_budget.len())].clone();
             let (sig, name) = if rng.random_bool(0.5) { (libc::SIGKILL, "SIGKILL") } else { (libc::SIGTERM, "SIGTERM") };
             // SAFETY: kill(2) on a pid this process just read as its grandchild.
             if unsafe { libc::kill(pid as i32, sig) } == 0 {
@@ -363,6 +379,7 @@ fn soak_run(
                 tracing::info!(role = %role, signal = name, phase = %phase, steps, "soak: killed");
                 watch.last_kill = Some(format!("{name} of the {} in {phase} at {steps} steps", role_kind(&role)));
                 report.kills += 1;
+                killed.entry(role_kind(&role).to_string()).or_default().push(Instant::now());
                 *report.kills_by_role.entry(role_kind(&role).into()).or_default() += 1;
                 *report.kills_by_signal.entry(name.into()).or_default() += 1;
                 watch.pending = Some(Pending { at: Instant::now(), phase, steps, step, learner: role == "learner", redone_counted: false });
