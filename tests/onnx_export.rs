@@ -23,16 +23,14 @@ place_episodes = 2
 gradient_steps = 300
 "#;
 
+const TIMEOUT: Duration = Duration::from_secs(8 * 60);
+
 fn pnp(args: &[&str]) -> support::Ran {
-    let ran = support::run(Command::new(env!("CARGO_BIN_EXE_pnp")).args(args), Duration::from_secs(8 * 60));
-    assert!(!ran.timed_out, "pnp {args:?} hung:\n{}\n{}", ran.text(), ran.stacks);
-    ran
+    support::pnp(args, TIMEOUT)
 }
 
 fn ok(args: &[&str]) -> String {
-    let ran = pnp(args);
-    assert!(ran.output.status.success(), "pnp {args:?} failed:\n{}", ran.text());
-    String::from_utf8_lossy(&ran.output.stdout).to_string()
+    support::pnp_ok(args, TIMEOUT)
 }
 
 fn outcomes(path: &Path) -> Vec<serde_json::Value> {

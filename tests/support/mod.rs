@@ -110,3 +110,17 @@ pub fn log_tails(dir: &Path, lines: usize) -> String {
     }
     all
 }
+
+/// The `pnp` under test with `args`, within `timeout`; a hang fails the test with the stacks.
+pub fn pnp(args: &[&str], timeout: Duration) -> Ran {
+    let ran = run(Command::new(env!("CARGO_BIN_EXE_pnp")).args(args), timeout);
+    assert!(!ran.timed_out, "pnp {args:?} hung:\n{}\n{}", ran.text(), ran.stacks);
+    ran
+}
+
+/// As [`pnp`], which must succeed; its stdout.
+pub fn pnp_ok(args: &[&str], timeout: Duration) -> String {
+    let ran = pnp(args, timeout);
+    assert!(ran.output.status.success(), "pnp {args:?} failed:\n{}", ran.text());
+    String::from_utf8_lossy(&ran.output.stdout).to_string()
+}
