@@ -1,5 +1,6 @@
-//! Benchmarks (figures, not tests): PPO update throughput at the thesis's sizes, next to
-//! Stable-Baselines3 measured in the same run on the same CPU and thread count.
+//! Benchmarks (figures, not tests): PPO update throughput at the thesis's sizes and at
+//! Stable-Baselines3's default sizes, next to Stable-Baselines3 measured in the same run on the
+//! same CPU and thread count, and against this libtorch's matmul peak on the same threads.
 
 use std::time::Instant;
 
@@ -30,6 +31,9 @@ pub struct BenchOpts {
     pub hidden: Vec<i64>,
     /// PPO minibatch size (thesis: 256; Stable-Baselines3's default: 64).
     pub minibatch_size: usize,
+    /// Also time the update at Stable-Baselines3's default sizes ([`BenchOpts::at_sb3_sizes`]),
+    /// and with `with_reference` Stable-Baselines3 at those sizes.
+    pub sb3_sizes: bool,
 }
 
 impl Default for BenchOpts {
@@ -43,6 +47,7 @@ impl Default for BenchOpts {
             device: "cpu".into(),
             hidden: vec![256, 256],
             minibatch_size: 256,
+            sb3_sizes: true,
         }
     }
 }
@@ -55,6 +60,12 @@ impl BenchOpts {
             "cuda" => anyhow::bail!("bench device `cuda` requested, but libtorch sees no CUDA device"),
             other => anyhow::bail!("bench device must be `cpu` or `cuda`, got `{other}`"),
         }
+    }
+
+    /// The same options at Stable-Baselines3's default PPO sizes: `[64, 64]` nets, minibatch 64
+    /// (2048 steps and 10 epochs as always).
+    pub fn at_sb3_sizes(&self) -> Self {
+        Self { hidden: vec![64, 64], minibatch_size: 64, ..self.clone() }
     }
 
     /// Applies `threads` and returns the thread count in effect.
@@ -115,39 +126,224 @@ pub fn time_ppo_update(opts: &BenchOpts) -> anyhow::Result<f64> {
     Ok(median(times))
 }
 
-/// Runs `scripts/parity/bench_reference.py` and returns its JSON.
+/// Floating-point operations of the matrix products in one PPO update of `cfg` (all epochs, no
+/// target-KL stop) for nets `obs_dim -> pi_hidden -> act_dim` and `obs_dim -> vf_hidden -> 1`.
+///
+/// Counted, per sample and per epoch (every sample is in one minibatch per epoch), for every
+/// linear layer `in -> out` of both nets, at `2 * in * out` each (a multiply and an add per
+/// weight, the `2 m n k` of a `[m x k] @ [k x n]` product per sample row):
+/// - the forward product;
+/// - the backward product for the weight gradient (`grad_out^T @ input`);
+/// - the backward product for the input gradient (`grad_out @ W`), except at the first layer of
+///   each net, whose input (the observation) needs no gradient and gets none from autograd.
+///
+/// So the backward counts 2x the forward for every layer but the first (1x there); counting
+/// the first layer's input gradient too would add 2 * 2 * obs_dim * width per sample (1 % at
+/// the thesis's sizes). Not counted: bias additions, activations, the Gaussian log-probability,
+/// the losses, the gradient clip and Adam (element-wise work, about 1-2 % of these FLOPs at the
+/// thesis's sizes), the minibatch gathering.
+pub fn ppo_update_flops(cfg: &PpoConfig, obs_dim: usize, act_dim: usize) -> f64 {
+    fn net(obs_dim: usize, hidden: &[i64], out: usize) -> f64 {
+        let widths: Vec<f64> = std::iter::once(obs_dim as f64).chain(hidden.iter().map(|&h| h as f64)).chain(std::iter::once(out as f64)).collect();
+        widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                let products = if i == 0 { 2.0 } else { 3.0 };
+                products * 2.0 * w[0] * w[1]
+            })
+            .sum()
+    }
+    let per_sample = net(obs_dim, &cfg.net.pi_hidden, act_dim) + net(obs_dim, &cfg.net.vf_hidden, 1);
+    per_sample * (cfg.num_steps * cfg.num_envs * cfg.update_epochs) as f64
+}
+
+/// GFLOP/s of float32 `[m x k] @ [k x n]` products (`mm_out` into a preallocated result), best
+/// of 5 trials of at least `min_secs` each. With `streams > 1` (CPU only), `streams` threads
+/// each multiply their own matrices at once with libtorch's intra-op threads set to one (how
+/// `PpoConfig::parallel_nets` runs the update), and the rate is their sum; otherwise one stream
+/// at the current libtorch thread count.
+pub fn matmul_gflops(m: i64, k: i64, n: i64, streams: usize, device: tch::Device, min_secs: f64) -> f64 {
+    use tch::{Kind, Tensor};
+    let flop = 2.0 * (m * k * n) as f64;
+    let sync = || {
+        if let tch::Device::Cuda(i) = device {
+            tch::Cuda::synchronize(i as i64);
+        }
+    };
+    let operands = || {
+        let a = Tensor::randn([m, k], (Kind::Float, device));
+        let b = Tensor::randn([k, n], (Kind::Float, device));
+        let c = Tensor::zeros([m, n], (Kind::Float, device));
+        (a, b, c)
+    };
+    let run = |(a, b, c): &(Tensor, Tensor, Tensor), reps: usize| {
+        for _ in 0..reps {
+            let _ = a.mm_out(c, b);
+        }
+    };
+    // Calibrate the repetitions of one trial on one stream at the current thread count.
+    let ops = operands();
+    run(&ops, 3);
+    sync();
+    let mut reps = 1usize;
+    loop {
+        let t0 = Instant::now();
+        run(&ops, reps);
+        sync();
+        let dt = t0.elapsed().as_secs_f64();
+        if dt >= min_secs || reps >= 1 << 24 {
+            break;
+        }
+        reps = (reps * 2).max((reps as f64 * min_secs / dt.max(1e-9) * 1.1) as usize);
+    }
+    let mut best: f64 = 0.0;
+    if streams <= 1 || device != tch::Device::Cpu {
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            run(&ops, reps);
+            sync();
+            best = best.max(flop * reps as f64 / t0.elapsed().as_secs_f64() / 1e9);
+        }
+        return best;
+    }
+    let threads_before = tch::get_num_threads();
+    tch::set_num_threads(1);
+    // One libtorch thread per stream runs about 1/threads as fast as the calibration did.
+    let reps = (reps / threads_before.max(1) as usize).max(1);
+    for trial in 0..6 {
+        let barrier = std::sync::Barrier::new(streams + 1);
+        let t0 = std::thread::scope(|s| {
+            for _ in 0..streams {
+                let (barrier, operands, run) = (&barrier, &operands, &run);
+                s.spawn(move || {
+                    let ops = operands();
+                    run(&ops, 2);
+                    barrier.wait();
+                    run(&ops, reps);
+                });
+            }
+            barrier.wait();
+            Instant::now()
+        });
+        // The first trial warms the threads' libtorch state up.
+        if trial > 0 {
+            best = best.max(streams as f64 * flop * reps as f64 / t0.elapsed().as_secs_f64() / 1e9);
+        }
+    }
+    tch::set_num_threads(threads_before);
+    best
+}
+
+/// The matmul products one PPO update of `opts` multiplies (minibatch `B`, hidden widths `h`):
+/// `B x obs_dim x h[0]` (first layer, forward), `B x h[i] x h[i+1]` (hidden layers, forward and
+/// input gradient), `h[i+1] x B x h[i]` (hidden layers, weight gradient), and a large square
+/// 1024^3 product; each at `threads` (one stream) and, on CPU with 2 or more threads, as
+/// `threads` one-thread streams at once. Returns `(peak GFLOP/s, every figure)`.
+pub fn matmul_peak(opts: &BenchOpts, threads: i32) -> anyhow::Result<(f64, serde_json::Value)> {
+    let device = opts.tch_device()?;
+    let b = opts.minibatch_size as i64;
+    let mut shapes: Vec<(&str, i64, i64, i64)> = vec![("first layer, forward", b, opts.obs_dim as i64, opts.hidden[0])];
+    for w in opts.hidden.windows(2) {
+        shapes.push(("hidden layer, forward and input gradient", b, w[0], w[1]));
+        shapes.push(("hidden layer, weight gradient", w[1], b, w[0]));
+    }
+    shapes.push(("large square", 1024, 1024, 1024));
+    shapes.dedup_by_key(|s| (s.1, s.2, s.3));
+    let mut modes = vec![1usize];
+    if device == tch::Device::Cpu && threads >= 2 {
+        modes.push(threads as usize);
+    }
+    let mut peak: f64 = 0.0;
+    let mut rows = Vec::new();
+    for &(what, m, k, n) in &shapes {
+        for &streams in &modes {
+            let g = matmul_gflops(m, k, n, streams, device, 0.05);
+            peak = peak.max(g);
+            let threads_per_stream = if streams > 1 { 1 } else { threads };
+            rows.push(json!({"m": m, "k": k, "n": n, "what": what, "streams": streams, "threads_per_stream": threads_per_stream, "gflops": g}));
+        }
+    }
+    Ok((peak, json!(rows)))
+}
+
+/// Runs `scripts/parity/bench_reference.py` and returns its JSON: Stable-Baselines3 at `opts`'s
+/// sizes (`ppo_update_seconds`) and, with `opts.sb3_sizes`, at its default sizes
+/// (`ppo_update_seconds_sb3_sizes`), imitation's discriminator update with `airl`.
 pub fn reference_figures(opts: &BenchOpts, threads: i32, ppo: bool, airl: bool) -> anyhow::Result<serde_json::Value> {
     crate::parity::require_python_modules(&["stable_baselines3", "gymnasium", "imitation"])?;
+    let sb3 = opts.at_sb3_sizes();
     let args = json!({
         "obs_dim": opts.obs_dim, "act_dim": opts.act_dim, "threads": threads, "repeats": opts.repeats,
         "ppo": ppo, "airl": airl, "hidden": opts.hidden, "minibatch_size": opts.minibatch_size, "device": opts.device,
+        "sb3_sizes": ppo && opts.sb3_sizes, "sb3_hidden": sb3.hidden, "sb3_minibatch_size": sb3.minibatch_size,
     });
     let out = crate::parity::run_script("bench_reference.py", &[&args.to_string()])?;
     let line = out.lines().last().context("bench_reference.py printed nothing")?;
     serde_json::from_str(line).with_context(|| format!("parsing bench_reference.py output `{line}`"))
 }
 
-/// PPO update figures, ours and (with `with_reference`) Stable-Baselines3's, with
-/// `ppo_vs_sb3_update_ratio` = SB3 seconds per update / ours.
+/// Writes Stable-Baselines3's PPO figures from [`reference_figures`]'s `r` into `out` (a
+/// [`bench_ppo`] result) with the ratios: `ppo_vs_sb3_update_ratio` (SB3 seconds per update /
+/// ours, at `opts`'s sizes) and, where both sides timed them, `ppo_vs_sb3_update_ratio_sb3_sizes`
+/// (the same at SB3's default sizes).
+pub fn add_sb3_figures(out: &mut serde_json::Value, r: &serde_json::Value) -> anyhow::Result<()> {
+    let samples = (2048 * 10) as f64;
+    let sb3 = r["ppo_update_seconds"].as_f64().context("no ppo_update_seconds from SB3")?;
+    let ours = out["ppo_update_seconds"].as_f64().context("no ppo_update_seconds of ours")?;
+    out["sb3_ppo_update_seconds"] = json!(sb3);
+    out["sb3_ppo_update_samples_per_s"] = json!(samples / sb3);
+    out["ppo_vs_sb3_update_ratio"] = json!(sb3 / ours);
+    if let (Some(sb3), Some(ours)) = (r["ppo_update_seconds_sb3_sizes"].as_f64(), out["ppo_update_seconds_sb3_sizes"].as_f64()) {
+        out["sb3_ppo_update_seconds_sb3_sizes"] = json!(sb3);
+        out["ppo_vs_sb3_update_ratio_sb3_sizes"] = json!(sb3 / ours);
+    }
+    out["reference_torch"] = r["torch_version"].clone();
+    Ok(())
+}
+
+/// PPO update figures: seconds per update at `opts`'s sizes; this libtorch's matmul peak on the
+/// same threads ([`matmul_peak`], best of a measurement just before and one just after the
+/// update's) and the update's share of it (`ppo_update_gflop` from [`ppo_update_flops`] over
+/// the update's seconds, over the peak); with `opts.sb3_sizes` the update at SB3's default
+/// sizes; and with `with_reference` Stable-Baselines3 at both, measured in the same run with the
+/// same thread count ([`add_sb3_figures`]).
 pub fn bench_ppo(opts: &BenchOpts) -> anyhow::Result<serde_json::Value> {
     let threads = opts.apply_threads();
+    let cfg = bench_config(opts)?;
+    let (peak_before, matmuls_before) = matmul_peak(opts, threads)?;
     let secs = time_ppo_update(opts)?;
-    let samples = (2048 * 10) as f64;
+    let (peak_after, matmuls_after) = matmul_peak(opts, threads)?;
+    let peak = peak_before.max(peak_after);
+    let flops = ppo_update_flops(&cfg, opts.obs_dim, opts.act_dim);
+    let samples = (cfg.num_steps * cfg.update_epochs) as f64;
     let mut out = json!({
         "ppo_update_seconds": secs,
         "ppo_update_samples_per_s": samples / secs,
         "ppo_config": format!("2048 steps x 1 env, minibatch {}, 10 epochs, {:?} tanh, Adam", opts.minibatch_size, opts.hidden),
+        "matmul_peak_gflops": peak,
+        "matmul_gflops_before": matmuls_before,
+        "matmul_gflops_after": matmuls_after,
+        "ppo_update_gflop": flops / 1e9,
+        "ppo_update_gflops_achieved": flops / secs / 1e9,
+        "ppo_update_share_of_peak": flops / secs / 1e9 / peak,
         "obs_dim": opts.obs_dim,
         "act_dim": opts.act_dim,
         "threads": threads,
         "device": opts.device,
     });
+    if opts.sb3_sizes {
+        let small = opts.at_sb3_sizes();
+        let secs_small = time_ppo_update(&small)?;
+        let flops_small = ppo_update_flops(&bench_config(&small)?, opts.obs_dim, opts.act_dim);
+        out["ppo_config_sb3_sizes"] = json!(format!("2048 steps x 1 env, minibatch {}, 10 epochs, {:?} tanh, Adam", small.minibatch_size, small.hidden));
+        out["ppo_update_seconds_sb3_sizes"] = json!(secs_small);
+        out["ppo_update_gflop_sb3_sizes"] = json!(flops_small / 1e9);
+        out["ppo_update_share_of_peak_sb3_sizes"] = json!(flops_small / secs_small / 1e9 / peak);
+    }
     if opts.with_reference {
         let r = reference_figures(opts, threads, true, false)?;
-        let sb3 = r["ppo_update_seconds"].as_f64().context("no ppo_update_seconds from SB3")?;
-        out["sb3_ppo_update_seconds"] = json!(sb3);
-        out["sb3_ppo_update_samples_per_s"] = json!(samples / sb3);
-        out["ppo_vs_sb3_update_ratio"] = json!(sb3 / secs);
+        add_sb3_figures(&mut out, &r)?;
     }
     Ok(out)
 }

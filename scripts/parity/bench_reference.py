@@ -1,8 +1,11 @@
 """Update throughput of the reference libraries, for `pnp bench learner`.
-Usage: bench_reference.py JSON_ARGS   (obs_dim, act_dim, threads, repeats, ppo, airl)
+Usage: bench_reference.py JSON_ARGS   (obs_dim, act_dim, threads, repeats, ppo, airl, hidden,
+minibatch_size, device, sb3_sizes, sb3_hidden, sb3_minibatch_size)
 Prints one JSON object: seconds per PPO update (Stable-Baselines3 PPO.train with 2048 steps,
-minibatch 256, 10 epochs, [256, 256] tanh) and per AIRL discriminator update (imitation
-AIRL.train_disc with demo_batch_size 256 from a 50,000-transition replay buffer)."""
+minibatch `minibatch_size` (256), 10 epochs, `hidden` ([256, 256]) tanh nets; with `sb3_sizes`
+also at `sb3_hidden` / `sb3_minibatch_size`, SB3's defaults [64, 64] / 64, as
+`ppo_update_seconds_sb3_sizes`) and per AIRL discriminator update (imitation AIRL.train_disc
+with demo_batch_size 256 from a 50,000-transition replay buffer)."""
 import json
 import sys
 import time
@@ -34,14 +37,23 @@ class Spaces(gym.Env):
 
 venv = DummyVecEnv([Spaces])
 device = args.get("device", "cpu")
-model = PPO("MlpPolicy", venv, n_steps=2048, batch_size=args.get("minibatch_size", 256), n_epochs=10,
-            policy_kwargs=dict(net_arch=dict(pi=args.get("hidden", [256, 256]), vf=args.get("hidden", [256, 256]))),
-            device=device, seed=0)
-model.set_logger(configure(None, []))
+
+
+def make_model(hidden, minibatch_size):
+    m = PPO("MlpPolicy", venv, n_steps=2048, batch_size=minibatch_size, n_epochs=10,
+            policy_kwargs=dict(net_arch=dict(pi=hidden, vf=hidden)), device=device, seed=0)
+    m.set_logger(configure(None, []))
+    return m
+
+
+model = make_model(args.get("hidden", [256, 256]), args.get("minibatch_size", 256))
 out = {"torch_threads": th.get_num_threads(), "torch_version": th.__version__}
 rng = np.random.default_rng(0)
-if args["ppo"]:
-    buf = model.rollout_buffer
+
+
+def time_update(m):
+    """Median seconds of `repeats` `PPO.train()` calls on random rollouts, after one warm-up."""
+    buf = m.rollout_buffer
 
     def fill():
         buf.reset()
@@ -55,13 +67,19 @@ if args["ppo"]:
     for r in range(repeats + 1):
         fill()
         t0 = time.perf_counter()
-        model.train()
+        m.train()
+        if device == "cuda":
+            th.cuda.synchronize()
         if r > 0:  # the first update warms up
             times.append(time.perf_counter() - t0)
-    out["ppo_update_seconds"] = float(np.median(times))
+    return float(np.median(times))
+
+
+if args["ppo"]:
+    out["ppo_update_seconds"] = time_update(model)
     out["ppo_update_samples_per_s"] = 2048 * 10 / out["ppo_update_seconds"]
-    if device == "cuda":
-        th.cuda.synchronize()
+    if args.get("sb3_sizes"):
+        out["ppo_update_seconds_sb3_sizes"] = time_update(make_model(args["sb3_hidden"], args["sb3_minibatch_size"]))
 
 if args["airl"]:
     from imitation.algorithms.adversarial.airl import AIRL
