@@ -11,7 +11,7 @@ use crate::buffer::{explained_variance, RolloutBuffer};
 use crate::config::PpoConfig;
 use crate::gae::compute_gae;
 use crate::normalize::{ObsNormalizer, RewardNormalizer};
-use crate::optim::{clip_grad_norm, Adam};
+use crate::optim::Adam;
 use crate::rng::LearnerRng;
 use pnp_common::nets::{ActorCriticArch, GaussianPolicy, InitRng, ValueNet};
 
@@ -91,8 +91,8 @@ pub fn ppo_losses(policy: &GaussianPolicy, value: &ValueNet, mb: &Minibatch, cfg
 
 /// One row of per-minibatch diagnostics: `[policy_loss, value_loss, entropy, approx_kl,
 /// clip_fraction]`, kept on the device until the update ends.
-fn log_row(t: &LossTerms) -> Tensor {
-    tch::no_grad(|| Tensor::stack(&[&t.policy_loss, &t.value_loss, &(-&t.entropy_loss), &t.approx_kl, &t.clip_fraction], 0))
+fn log_row(policy_loss: &Tensor, value_loss: &Tensor, entropy_loss: &Tensor, approx_kl: &Tensor, clip_fraction: &Tensor) -> Tensor {
+    tch::no_grad(|| Tensor::stack(&[policy_loss, value_loss, &(-entropy_loss), approx_kl, clip_fraction], 0))
 }
 
 impl Minibatch {
@@ -178,7 +178,10 @@ impl Ppo {
         let mut init = InitRng::seed_from_u64(seed);
         let policy = GaussianPolicy::new(&(vs.root() / "pi"), &arch, &mut init);
         let value = ValueNet::new(&(vs.root() / "vf"), &arch, &mut init);
-        let optimizer = Adam::new(&vs, 0.9, 0.999, config.adam_eps);
+        let mut optimizer = Adam::new(&vs, 0.9, 0.999, config.adam_eps);
+        // The step and the gradient clip as single passes over each parameter's memory: at the
+        // thesis's sizes they took 0.3-0.9 ms of libtorch ops per minibatch.
+        optimizer.fused_cpu = true;
         let obs_norm = config.normalize_obs.then(|| ObsNormalizer::new(obs_dim));
         let reward_norm = config.normalize_reward.then(|| RewardNormalizer::new(config.num_envs, config.gamma));
         Ok(Self {
@@ -345,15 +348,25 @@ impl Ppo {
         let mut epochs_done = 0;
         'epochs: for epoch in 0..cfg.update_epochs {
             let perm = self.rng.permutation(n);
-            for chunk in perm.chunks(mb_size) {
-                let idx = Tensor::from_slice(chunk).to_device(self.device);
+            // The epoch's rows in minibatch order, gathered once; each minibatch is a slice.
+            let idx = Tensor::from_slice(&perm).to_device(self.device);
+            let epoch_rows = Minibatch {
+                obs: b_obs.index_select(0, &idx),
+                actions: b_actions.index_select(0, &idx),
+                old_log_prob: b_log_probs.index_select(0, &idx),
+                advantages: b_advantages.index_select(0, &idx),
+                returns: b_returns.index_select(0, &idx),
+                old_values: b_values.index_select(0, &idx),
+            };
+            for (k, chunk) in perm.chunks(mb_size).enumerate() {
+                let (start, len) = ((k * mb_size) as i64, chunk.len() as i64);
                 let mb = Minibatch {
-                    obs: b_obs.index_select(0, &idx),
-                    actions: b_actions.index_select(0, &idx),
-                    old_log_prob: b_log_probs.index_select(0, &idx),
-                    advantages: b_advantages.index_select(0, &idx),
-                    returns: b_returns.index_select(0, &idx),
-                    old_values: b_values.index_select(0, &idx),
+                    obs: epoch_rows.obs.narrow(0, start, len),
+                    actions: epoch_rows.actions.narrow(0, start, len),
+                    old_log_prob: epoch_rows.old_log_prob.narrow(0, start, len),
+                    advantages: epoch_rows.advantages.narrow(0, start, len),
+                    returns: epoch_rows.returns.narrow(0, start, len),
+                    old_values: epoch_rows.old_values.narrow(0, start, len),
                 };
                 if let Some((jobs, results)) = &value_worker {
                     // The value half on the worker thread, the policy half here, one libtorch
@@ -367,16 +380,14 @@ impl Ppo {
                         (&policy_loss + cfg.ent_coef * &entropy_loss).backward();
                     }
                     let value_loss = results.recv().expect("value-loss worker alive");
-                    let loss = (&policy_loss + cfg.ent_coef * &entropy_loss + cfg.vf_coef * &value_loss).detach();
-                    let terms = LossTerms { loss, policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction };
-                    terms_log.push((epoch, log_row(&terms)));
+                    terms_log.push((epoch, log_row(&policy_loss, &value_loss, &entropy_loss, &approx_kl, &clip_fraction)));
                     if kl_stop {
                         stopped = true;
                         break 'epochs;
                     }
                 } else {
                     let terms = ppo_losses(&self.policy, &self.value, &mb, &cfg);
-                    terms_log.push((epoch, log_row(&terms)));
+                    terms_log.push((epoch, log_row(&terms.policy_loss, &terms.value_loss, &terms.entropy_loss, &terms.approx_kl, &terms.clip_fraction)));
                     if let Some(target_kl) = cfg.target_kl
                         && terms.approx_kl.double_value(&[]) > 1.5 * target_kl
                     {
@@ -390,7 +401,7 @@ impl Ppo {
                         terms.loss.backward();
                     }
                 }
-                clip_grad_norm(self.optimizer.params(), cfg.max_grad_norm);
+                self.optimizer.clip_grad_norm(cfg.max_grad_norm);
                 self.optimizer.step(lr);
                 minibatches_done += 1;
             }
