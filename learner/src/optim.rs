@@ -45,6 +45,17 @@ impl Adam {
 
     pub fn zero_grad(&mut self) {
         for p in &mut self.params {
+            if self.fused_cpu {
+                let g = p.grad();
+                if let Some((ptr, n)) = cpu_f32(&g) {
+                    // SAFETY: a contiguous float32 CPU gradient of `n` elements, kept alive by
+                    // `g`; no other thread touches it here. (A gradient has no graph of its own
+                    // outside `create_graph` backward passes, which this crate never runs, so
+                    // `detach_` has nothing to do.)
+                    unsafe { std::slice::from_raw_parts_mut(ptr, n) }.fill(0.0);
+                    continue;
+                }
+            }
             p.zero_grad();
         }
     }

@@ -302,6 +302,7 @@ impl Ppo {
     /// One PPO update on a full rollout whose advantages are computed: `update_epochs` passes
     /// over shuffled minibatches, stopping early per `target_kl`.
     pub fn update(&mut self, buf: &RolloutBuffer) -> UpdateStats {
+        keep_freed_memory();
         let start = Instant::now();
         let cfg = self.config.clone();
         let n = buf.len();
@@ -445,5 +446,37 @@ impl Ppo {
             parallel_nets: parallel,
             update_seconds: secs,
         }
+    }
+}
+
+/// Keeps memory that libtorch frees inside the process for its next tensors (once per process,
+/// glibc only). By default glibc serves blocks above a threshold that starts at 128 KiB with
+/// fresh `mmap`s and gives the top of the heap back to the system whenever more than twice that
+/// threshold is free there; an update's temporaries ([256, 256] activations and gradients are
+/// 256 KiB each) then came back as new pages each minibatch, about 25,000 page faults per
+/// thesis-size update. Raising the mmap threshold to 16 MiB and the trim threshold to 64 MiB
+/// (what `MALLOC_MMAP_THRESHOLD_` and `MALLOC_TRIM_THRESHOLD_` set, which win where given;
+/// `PNP_GLIBC_MALLOC_DEFAULTS=1` keeps glibc's defaults) takes them away; the process then
+/// holds on to up to its peak use.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            unsafe extern "C" {
+                fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
+            }
+            // glibc's malloc.h
+            const M_TRIM_THRESHOLD: std::ffi::c_int = -1;
+            const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
+            let given = |k: &str| std::env::var_os(k).is_some();
+            if !given("MALLOC_MMAP_THRESHOLD_") && !given("MALLOC_TRIM_THRESHOLD_") && !given("PNP_GLIBC_MALLOC_DEFAULTS") {
+                // SAFETY: mallopt only sets allocator parameters; it is thread-safe in glibc.
+                unsafe {
+                    mallopt(M_MMAP_THRESHOLD, 16 << 20);
+                    mallopt(M_TRIM_THRESHOLD, 64 << 20);
+                }
+            }
+        });
     }
 }
