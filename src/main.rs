@@ -297,13 +297,30 @@ fn evaluate_policy_file(path: &std::path::Path, layout: Option<&str>, mut cfg: W
 /// A saved actor-critic and the layout it is fed: `layout`, or the one it was trained on.
 /// Inference runs on one libtorch thread (one observation at a time).
 fn load_policy_file(path: &std::path::Path, layout: Option<&str>) -> Result<(pnp_common::nets::LoadedActorCritic, pnp_common::ObsLayout)> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading the policy {}", path.display()))?;
+    let bytes = policy_net_bytes(path)?;
     let (header, _) = pnp_common::nets::checkpoint::decode_net(path, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
     let name = layout.unwrap_or(&header.layout_name).to_string();
     let obs_layout = pnp_actor::task::obs::layout(&name).with_context(|| format!("--layout: unknown observation layout `{name}` (known: {:?}, each optionally with `:scaled`)", pnp_actor::task::obs::LAYOUT_NAMES))?;
     let net = pnp_common::nets::load_actor_critic_bytes(path, &bytes, &obs_layout, tch::Device::Cpu)?;
     tch::set_num_threads(1);
     Ok((net, obs_layout))
+}
+
+/// The actor-critic net file of a policy: the file itself, or for a learner's PPO checkpoint
+/// (`<run>/<phase>/ppo-000010.ckpt`, written every 10 updates) its policy and value nets, so that
+/// any point of a run's training can be evaluated. The checkpoint is verified as at a resume.
+fn policy_net_bytes(path: &std::path::Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading the policy {}", path.display()))?;
+    let Ok((_, meta)) = pnp_common::nets::checkpoint::decode_tensors(path, &bytes) else { return Ok(bytes) };
+    if meta.get("format").map(String::as_str) != Some("pnp-ppo-checkpoint") {
+        return Ok(bytes);
+    }
+    let state: serde_json::Value = serde_json::from_str(meta.get("state").map_or("", String::as_str))
+        .with_context(|| format!("{}: the PPO checkpoint's state does not parse", path.display()))?;
+    let name = state["layout_name"].as_str().with_context(|| format!("{}: the PPO checkpoint names no layout", path.display()))?;
+    let layout = pnp_actor::task::obs::layout(name).with_context(|| format!("{}: unknown observation layout `{name}`", path.display()))?;
+    let ppo = pnp_learner::Ppo::load_checkpoint_bytes(path, &bytes, &layout, tch::Device::Cpu)?;
+    ppo.encode_nets(&layout)
 }
 
 fn policy_mean(net: &pnp_common::nets::LoadedActorCritic, obs: &[f32], d: i64) -> Vec<f32> {
@@ -317,7 +334,7 @@ fn policy_mean(net: &pnp_common::nets::LoadedActorCritic, obs: &[f32], d: i64) -
 /// header, or for an older file inside a run folder (`<run>/<phase>/policy.pt`) the run's
 /// `spec.json` two levels up.
 fn stored_action_mode(policy: &std::path::Path) -> Result<Option<(String, String)>> {
-    let bytes = std::fs::read(policy).with_context(|| format!("reading the policy {}", policy.display()))?;
+    let bytes = policy_net_bytes(policy)?;
     let (header, _) = pnp_common::nets::checkpoint::decode_net(policy, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
     if let Some(mode) = header.action_mode {
         return Ok(Some((mode, format!("the header of {}", policy.display()))));
