@@ -45,13 +45,40 @@ pub struct LossTerms {
 /// The policy half of the PPO losses (it depends on the policy's parameters only):
 /// `(policy_loss, entropy_loss, approx_kl, clip_fraction)`.
 pub fn policy_terms(policy: &GaussianPolicy, mb: &Minibatch, cfg: &PpoConfig) -> (Tensor, Tensor, Tensor, Tensor) {
+    let (policy_loss, entropy_loss, log_ratio, ratio) = policy_losses(policy, mb, cfg, None);
+    let (approx_kl, clip_fraction) = kl_and_clip_fraction(&log_ratio, &ratio, cfg.clip_coef);
+    (policy_loss, entropy_loss, approx_kl, clip_fraction)
+}
+
+/// Advantages normalized per minibatch (mean 0, unbiased std 1, as `policy_terms` does it),
+/// for all the minibatches of one epoch at once: `advantages` holds the epoch's rows in
+/// minibatch order, each minibatch `mb_size` long. `None` where that does not apply (no
+/// normalization, minibatches of one sample or of unequal size).
+fn normalized_advantages(advantages: &Tensor, mb_size: usize, cfg: &PpoConfig) -> Option<Tensor> {
+    let n = advantages.size()[0] as usize;
+    if !cfg.norm_adv || mb_size <= 1 || n % mb_size != 0 {
+        return None;
+    }
+    let a = advantages.view([(n / mb_size) as i64, mb_size as i64]);
+    let mean = a.mean_dim(1, true, Kind::Float);
+    let std = a.std_dim(1, true, true);
+    Some(((&a - mean) / (std + 1e-8)).view([-1]))
+}
+
+/// `(policy_loss, entropy_loss, log_ratio, ratio)` of one minibatch; `advantages` already
+/// normalized (from [`normalized_advantages`]) or `None` to normalize `mb.advantages` here.
+fn policy_losses(policy: &GaussianPolicy, mb: &Minibatch, cfg: &PpoConfig, advantages: Option<Tensor>) -> (Tensor, Tensor, Tensor, Tensor) {
     let (new_log_prob, entropy) = policy.evaluate_actions(&mb.obs, &mb.actions);
 
-    let mut advantages = mb.advantages.shallow_clone();
-    if cfg.norm_adv && advantages.size()[0] > 1 {
-        // Unbiased std, as torch's `std()` (and Stable-Baselines3) uses.
-        advantages = (&advantages - advantages.mean(Kind::Float)) / (advantages.std(true) + 1e-8);
-    }
+    let advantages = advantages.unwrap_or_else(|| {
+        let a = mb.advantages.shallow_clone();
+        if cfg.norm_adv && a.size()[0] > 1 {
+            // Unbiased std, as torch's `std()` (and Stable-Baselines3) uses.
+            (&a - a.mean(Kind::Float)) / (a.std(true) + 1e-8)
+        } else {
+            a
+        }
+    });
 
     // r_t(theta) = pi_theta(a|s) / pi_theta_old(a|s) (eq. 2.4)
     let log_ratio = &new_log_prob - &mb.old_log_prob;
@@ -62,13 +89,18 @@ pub fn policy_terms(policy: &GaussianPolicy, mb: &Minibatch, cfg: &PpoConfig) ->
     let pg_loss2 = &advantages * ratio.clamp(1.0 - cfg.clip_coef, 1.0 + cfg.clip_coef);
     let policy_loss = -pg_loss1.min_other(&pg_loss2).mean(Kind::Float);
     let entropy_loss = -entropy.mean(Kind::Float);
+    (policy_loss, entropy_loss, log_ratio, ratio)
+}
 
-    let (approx_kl, clip_fraction) = tch::no_grad(|| {
-        let approx_kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float);
-        let clip_fraction = (&ratio - 1.0).abs().gt(cfg.clip_coef).to_kind(Kind::Float).mean(Kind::Float);
+/// `(approx_kl, clip_fraction)`: the means of `(r - 1) - log r` and of `|r - 1| > clip_coef`
+/// over the last dimension (no gradient).
+fn kl_and_clip_fraction(log_ratio: &Tensor, ratio: &Tensor, clip_coef: f64) -> (Tensor, Tensor) {
+    let mean = |t: Tensor| if t.dim() == 1 { t.mean(Kind::Float) } else { t.mean_dim(-1, false, Kind::Float) };
+    tch::no_grad(|| {
+        let approx_kl = mean((ratio - 1.0) - log_ratio);
+        let clip_fraction = mean((ratio - 1.0).abs().gt(clip_coef).to_kind(Kind::Float));
         (approx_kl, clip_fraction)
-    });
-    (policy_loss, entropy_loss, approx_kl, clip_fraction)
+    })
 }
 
 /// The value half: E[(R - V)^2], V clipped around V_old when `clip_coef_vf` is set.
@@ -89,10 +121,52 @@ pub fn ppo_losses(policy: &GaussianPolicy, value: &ValueNet, mb: &Minibatch, cfg
     LossTerms { loss, policy_loss, value_loss, entropy_loss, approx_kl, clip_fraction }
 }
 
-/// One row of per-minibatch diagnostics: `[policy_loss, value_loss, entropy, approx_kl,
-/// clip_fraction]`, kept on the device until the update ends.
-fn log_row(policy_loss: &Tensor, value_loss: &Tensor, entropy_loss: &Tensor, approx_kl: &Tensor, clip_fraction: &Tensor) -> Tensor {
-    tch::no_grad(|| Tensor::stack(&[policy_loss, value_loss, &(-entropy_loss), approx_kl, clip_fraction], 0))
+/// What one minibatch leaves for the update's diagnostics (detached, on the device).
+struct LoggedTerms {
+    epoch: usize,
+    policy_loss: Tensor,
+    value_loss: Tensor,
+    entropy_loss: Tensor,
+    log_ratio: Tensor,
+    ratio: Tensor,
+}
+
+impl LoggedTerms {
+    fn new(epoch: usize, policy_loss: &Tensor, value_loss: &Tensor, entropy_loss: &Tensor, log_ratio: &Tensor, ratio: &Tensor) -> Self {
+        Self {
+            epoch,
+            policy_loss: policy_loss.detach(),
+            value_loss: value_loss.detach(),
+            entropy_loss: entropy_loss.detach(),
+            log_ratio: log_ratio.detach(),
+            ratio: ratio.detach(),
+        }
+    }
+
+    /// Stable-Baselines3's aggregation, so that the figures compare with its (and the thesis's)
+    /// logs: `[policy_loss, value_loss, entropy, approx_kl, clip_fraction]`, the losses, entropy
+    /// and clip_fraction averaged over every minibatch evaluated, approx_kl over those of the
+    /// last epoch evaluated. NaN without minibatches.
+    fn means(log: &[LoggedTerms], clip_coef: f64) -> Vec<f64> {
+        let Some(last) = log.last() else {
+            return vec![f64::NAN; 5];
+        };
+        tch::no_grad(|| {
+            let stack = |f: &dyn Fn(&LoggedTerms) -> &Tensor| Tensor::stack(&log.iter().map(|t| f(t).shallow_clone()).collect::<Vec<_>>(), 0);
+            let (approx_kl, clip_fraction) = if log.iter().all(|t| t.ratio.size() == last.ratio.size()) {
+                kl_and_clip_fraction(&stack(&|t| &t.log_ratio), &stack(&|t| &t.ratio), clip_coef)
+            } else {
+                let each: Vec<(Tensor, Tensor)> = log.iter().map(|t| kl_and_clip_fraction(&t.log_ratio, &t.ratio, clip_coef)).collect();
+                (Tensor::stack(&each.iter().map(|e| e.0.shallow_clone()).collect::<Vec<_>>(), 0), Tensor::stack(&each.iter().map(|e| e.1.shallow_clone()).collect::<Vec<_>>(), 0))
+            };
+            let rows = [stack(&|t| &t.policy_loss), stack(&|t| &t.value_loss), -stack(&|t| &t.entropy_loss), approx_kl, clip_fraction];
+            let all = Tensor::stack(&rows, 1).to_kind(Kind::Double).to_device(Device::Cpu);
+            let mut m = Vec::<f64>::try_from(all.mean_dim(0, false, Kind::Double)).expect("five means");
+            let kl_last: Vec<f64> = log.iter().zip(0..).filter(|(t, _)| t.epoch == last.epoch).map(|(_, i)| all.double_value(&[i, 3])).collect();
+            m[3] = kl_last.iter().sum::<f64>() / kl_last.len() as f64;
+            m
+        })
+    }
 }
 
 impl Minibatch {
@@ -315,11 +389,12 @@ impl Ppo {
         let b_values = Tensor::from_slice(&buf.values).to_device(self.device);
         let mb_size = cfg.minibatch_size();
 
-        // (epoch, [policy_loss, value_loss, entropy, approx_kl, clip_fraction]) of every minibatch
-        // evaluated, the one that tripped target_kl included (as Stable-Baselines3 logs them).
-        // They stay tensors until the end: one device sync per update, not five per minibatch;
-        // only the target-KL check needs approx_kl at once.
-        let mut terms_log: Vec<(usize, Tensor)> = Vec::new();
+        // What every minibatch evaluated left for the diagnostics, the one that tripped target_kl
+        // included (as Stable-Baselines3 logs them). They stay tensors until the end, where
+        // approx_kl and clip_fraction are computed for all minibatches at once: one device sync
+        // and a handful of ops per update, not five syncs and a dozen ops per minibatch; only
+        // the target-KL check needs approx_kl at once.
+        let mut terms_log: Vec<LoggedTerms> = Vec::new();
         let mut minibatches_done = 0;
         // Two threads of one libtorch thread each, on CPU with at least two threads allowed.
         let threads_before = tch::get_num_threads();
@@ -345,6 +420,9 @@ impl Ppo {
             });
             (job_tx, res_rx)
         });
+        let kl_stops = |log_ratio: &Tensor, ratio: &Tensor| {
+            cfg.target_kl.is_some_and(|t| kl_and_clip_fraction(log_ratio, ratio, cfg.clip_coef).0.double_value(&[]) > 1.5 * t)
+        };
         let mut stopped = false;
         let mut epochs_done = 0;
         'epochs: for epoch in 0..cfg.update_epochs {
@@ -359,6 +437,7 @@ impl Ppo {
                 returns: b_returns.index_select(0, &idx),
                 old_values: b_values.index_select(0, &idx),
             };
+            let epoch_advantages = normalized_advantages(&epoch_rows.advantages, mb_size, &cfg);
             for (k, chunk) in perm.chunks(mb_size).enumerate() {
                 let (start, len) = ((k * mb_size) as i64, chunk.len() as i64);
                 let mb = Minibatch {
@@ -369,38 +448,43 @@ impl Ppo {
                     returns: epoch_rows.returns.narrow(0, start, len),
                     old_values: epoch_rows.old_values.narrow(0, start, len),
                 };
+                let advantages = epoch_advantages.as_ref().map(|a| a.narrow(0, start, len));
+                let kl_stop;
                 if let Some((jobs, results)) = &value_worker {
                     // The value half on the worker thread, the policy half here, one libtorch
                     // thread each: the same numbers as the sequential computation on one
                     // thread, in about 0.6 of its time on two cores.
                     self.optimizer.zero_grad();
                     jobs.send(mb.shallow_clone()).expect("value-loss worker alive");
-                    let (policy_loss, entropy_loss, approx_kl, clip_fraction) = policy_terms(&self.policy, &mb, &cfg);
-                    let kl_stop = cfg.target_kl.is_some_and(|t| approx_kl.double_value(&[]) > 1.5 * t);
+                    let (policy_loss, entropy_loss, log_ratio, ratio) = policy_losses(&self.policy, &mb, &cfg, advantages);
+                    kl_stop = kl_stops(&log_ratio, &ratio);
                     if !kl_stop && !self.freeze_policy {
-                        (&policy_loss + cfg.ent_coef * &entropy_loss).backward();
+                        if cfg.ent_coef == 0.0 {
+                            // The same gradients as with 0 * entropy_loss added, two ops fewer.
+                            policy_loss.backward();
+                        } else {
+                            (&policy_loss + cfg.ent_coef * &entropy_loss).backward();
+                        }
                     }
                     let value_loss = results.recv().expect("value-loss worker alive");
-                    terms_log.push((epoch, log_row(&policy_loss, &value_loss, &entropy_loss, &approx_kl, &clip_fraction)));
-                    if kl_stop {
-                        stopped = true;
-                        break 'epochs;
-                    }
+                    terms_log.push(LoggedTerms::new(epoch, &policy_loss, &value_loss, &entropy_loss, &log_ratio, &ratio));
                 } else {
-                    let terms = ppo_losses(&self.policy, &self.value, &mb, &cfg);
-                    terms_log.push((epoch, log_row(&terms.policy_loss, &terms.value_loss, &terms.entropy_loss, &terms.approx_kl, &terms.clip_fraction)));
-                    if let Some(target_kl) = cfg.target_kl
-                        && terms.approx_kl.double_value(&[]) > 1.5 * target_kl
-                    {
-                        stopped = true;
-                        break 'epochs;
+                    let (policy_loss, entropy_loss, log_ratio, ratio) = policy_losses(&self.policy, &mb, &cfg, advantages);
+                    let value_loss = value_loss(&self.value, &mb, &cfg);
+                    terms_log.push(LoggedTerms::new(epoch, &policy_loss, &value_loss, &entropy_loss, &log_ratio, &ratio));
+                    kl_stop = kl_stops(&log_ratio, &ratio);
+                    if !kl_stop {
+                        self.optimizer.zero_grad();
+                        if self.freeze_policy {
+                            (&value_loss * cfg.vf_coef).backward();
+                        } else {
+                            (&policy_loss + cfg.ent_coef * &entropy_loss + cfg.vf_coef * &value_loss).backward();
+                        }
                     }
-                    self.optimizer.zero_grad();
-                    if self.freeze_policy {
-                        (&terms.value_loss * cfg.vf_coef).backward();
-                    } else {
-                        terms.loss.backward();
-                    }
+                }
+                if kl_stop {
+                    stopped = true;
+                    break 'epochs;
                 }
                 self.optimizer.clip_grad_norm(cfg.max_grad_norm);
                 self.optimizer.step(lr);
@@ -412,21 +496,7 @@ impl Ppo {
         if parallel {
             tch::set_num_threads(threads_before);
         }
-        // Stable-Baselines3's aggregation, so that the figures compare with its (and the
-        // thesis's) logs: losses, entropy and clip_fraction averaged over every minibatch
-        // evaluated, approx_kl over those of the last epoch evaluated.
-        let means: Vec<f64> = if terms_log.is_empty() {
-            vec![f64::NAN; 5]
-        } else {
-            let rows: Vec<Tensor> = terms_log.iter().map(|(_, t)| t.shallow_clone()).collect();
-            let all = Tensor::stack(&rows, 0).to_kind(Kind::Double).to_device(Device::Cpu);
-            let mut m = Vec::<f64>::try_from(all.mean_dim(0, false, Kind::Double)).expect("five means");
-            let last_epoch = terms_log.last().expect("non-empty").0;
-            let kl_last: Vec<f64> =
-                terms_log.iter().zip(0..).filter(|((e, _), _)| *e == last_epoch).map(|(_, i)| all.double_value(&[i, 3])).collect();
-            m[3] = kl_last.iter().sum::<f64>() / kl_last.len() as f64;
-            m
-        };
+        let means = LoggedTerms::means(&terms_log, cfg.clip_coef);
         let secs = start.elapsed().as_secs_f64();
         self.counters.num_updates += 1;
         self.counters.policy_version += 1;
