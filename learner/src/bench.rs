@@ -161,8 +161,9 @@ pub fn ppo_update_flops(cfg: &PpoConfig, obs_dim: usize, act_dim: usize) -> f64 
 /// GFLOP/s of float32 `[m x k] @ [k x n]` products (`mm_out` into a preallocated result), best
 /// of 5 trials of at least `min_secs` each. With `streams > 1` (CPU only), `streams` threads
 /// each multiply their own matrices at once with libtorch's intra-op threads set to one (how
-/// `PpoConfig::parallel_nets` runs the update), and the rate is their sum; otherwise one stream
-/// at the current libtorch thread count.
+/// `PpoConfig::parallel_nets` runs the update), and the rate is their sum over the span from the
+/// first thread's start to the last one's end; otherwise one stream at the current libtorch
+/// thread count.
 pub fn matmul_gflops(m: i64, k: i64, n: i64, streams: usize, device: tch::Device, min_secs: f64) -> f64 {
     use tch::{Kind, Tensor};
     let flop = 2.0 * (m * k * n) as f64;
@@ -182,7 +183,12 @@ pub fn matmul_gflops(m: i64, k: i64, n: i64, streams: usize, device: tch::Device
             let _ = a.mm_out(c, b);
         }
     };
-    // Calibrate the repetitions of one trial on one stream at the current thread count.
+    let multi = streams > 1 && device == tch::Device::Cpu;
+    let threads_before = tch::get_num_threads();
+    if multi {
+        tch::set_num_threads(1);
+    }
+    // The repetitions of one trial, calibrated on one stream at the trials' thread count.
     let ops = operands();
     run(&ops, 3);
     sync();
@@ -198,7 +204,7 @@ pub fn matmul_gflops(m: i64, k: i64, n: i64, streams: usize, device: tch::Device
         reps = (reps * 2).max((reps as f64 * min_secs / dt.max(1e-9) * 1.1) as usize);
     }
     let mut best: f64 = 0.0;
-    if streams <= 1 || device != tch::Device::Cpu {
+    if !multi {
         for _ in 0..5 {
             let t0 = Instant::now();
             run(&ops, reps);
@@ -207,28 +213,29 @@ pub fn matmul_gflops(m: i64, k: i64, n: i64, streams: usize, device: tch::Device
         }
         return best;
     }
-    let threads_before = tch::get_num_threads();
-    tch::set_num_threads(1);
-    // One libtorch thread per stream runs about 1/threads as fast as the calibration did.
-    let reps = (reps / threads_before.max(1) as usize).max(1);
     for trial in 0..6 {
-        let barrier = std::sync::Barrier::new(streams + 1);
-        let t0 = std::thread::scope(|s| {
-            for _ in 0..streams {
-                let (barrier, operands, run) = (&barrier, &operands, &run);
-                s.spawn(move || {
-                    let ops = operands();
-                    run(&ops, 2);
-                    barrier.wait();
-                    run(&ops, reps);
-                });
-            }
-            barrier.wait();
-            Instant::now()
+        let barrier = std::sync::Barrier::new(streams);
+        let spans: Vec<(Instant, Instant)> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..streams)
+                .map(|_| {
+                    let (barrier, operands, run) = (&barrier, &operands, &run);
+                    s.spawn(move || {
+                        let ops = operands();
+                        run(&ops, 2);
+                        barrier.wait();
+                        let t0 = Instant::now();
+                        run(&ops, reps);
+                        (t0, Instant::now())
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().expect("matmul stream")).collect()
         });
+        let first = spans.iter().map(|s| s.0).min().expect("streams");
+        let last = spans.iter().map(|s| s.1).max().expect("streams");
         // The first trial warms the threads' libtorch state up.
         if trial > 0 {
-            best = best.max(streams as f64 * flop * reps as f64 / t0.elapsed().as_secs_f64() / 1e9);
+            best = best.max(streams as f64 * flop * reps as f64 / (last - first).as_secs_f64() / 1e9);
         }
     }
     tch::set_num_threads(threads_before);
@@ -345,6 +352,7 @@ pub fn bench_ppo(opts: &BenchOpts) -> anyhow::Result<serde_json::Value> {
         let r = reference_figures(opts, threads, true, false)?;
         add_sb3_figures(&mut out, &r)?;
     }
+    out["load_average_1min"] = json!(std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next().map(String::from)));
     Ok(out)
 }
 
