@@ -179,11 +179,38 @@ def eval_pnp(pnp, policy, episodes, seed):
 # Stable-Baselines3
 
 
+def load_pnp_nets(model, path):
+    """A pnp actor-critic net file's weights into an SB3 `MlpPolicy` of the same shape."""
+    import torch
+
+    tensors, _ = read_safetensors(path)
+    # pnp's nets -> SB3's: latent layer i -> mlp_extractor.*_net.(2 i), the mean and value heads,
+    # the free log_std. pnp's stage 2 starts from both of the clone's nets, so SB3 does too.
+    names = {
+        "mlp_extractor.policy_net.0": "pi.latent.0",
+        "mlp_extractor.policy_net.2": "pi.latent.1",
+        "action_net": "pi.action_net",
+        "mlp_extractor.value_net.0": "vf.latent.0",
+        "mlp_extractor.value_net.2": "vf.latent.1",
+        "value_net": "vf.value_net",
+    }
+    state = model.policy.state_dict()
+    for sb3, ours in names.items():
+        for p in ("weight", "bias"):
+            key = f"{ours}.{p}"
+            if key not in tensors:
+                raise KeyError(f"{path}: no tensor `{key}` (has {sorted(tensors)})")
+            if tuple(state[f"{sb3}.{p}"].shape) != tensors[key].shape:
+                raise ValueError(f"{key}: shape {tensors[key].shape}, SB3's {sb3}.{p} is {tuple(state[f'{sb3}.{p}'].shape)}")
+            state[f"{sb3}.{p}"] = torch.from_numpy(tensors[key])
+    state["log_std"] = torch.from_numpy(tensors["pi.log_std"])
+    model.policy.load_state_dict(state)
+
+
 def sb3_model(venv, bc_policy, seed):
     import torch
     from stable_baselines3 import PPO
 
-    tensors, _ = read_safetensors(bc_policy)
     model = PPO(
         "MlpPolicy",
         venv,
@@ -202,27 +229,7 @@ def sb3_model(venv, bc_policy, seed):
         seed=seed,
         device="cpu",
     )
-    # pnp's nets -> SB3's: latent layer i -> mlp_extractor.*_net.(2 i), the mean and value heads,
-    # the free log_std. pnp's stage 2 starts from both of the clone's nets, so SB3 does too.
-    names = {
-        "mlp_extractor.policy_net.0": "pi.latent.0",
-        "mlp_extractor.policy_net.2": "pi.latent.1",
-        "action_net": "pi.action_net",
-        "mlp_extractor.value_net.0": "vf.latent.0",
-        "mlp_extractor.value_net.2": "vf.latent.1",
-        "value_net": "vf.value_net",
-    }
-    state = model.policy.state_dict()
-    for sb3, ours in names.items():
-        for p in ("weight", "bias"):
-            key = f"{ours}.{p}"
-            if key not in tensors:
-                raise KeyError(f"{bc_policy}: no tensor `{key}` (has {sorted(tensors)})")
-            if tuple(state[f"{sb3}.{p}"].shape) != tensors[key].shape:
-                raise ValueError(f"{key}: shape {tensors[key].shape}, SB3's {sb3}.{p} is {tuple(state[f'{sb3}.{p}'].shape)}")
-            state[f"{sb3}.{p}"] = torch.from_numpy(tensors[key])
-    state["log_std"] = torch.from_numpy(tensors["pi.log_std"])
-    model.policy.load_state_dict(state)
+    load_pnp_nets(model, bc_policy)
     return model
 
 

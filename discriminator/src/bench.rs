@@ -58,16 +58,11 @@ pub fn bench_learner(opts: &BenchOpts) -> anyhow::Result<serde_json::Value> {
     out["airl_config"] = json!("demo_batch_size 256 + 256 replay samples (capacity 50,000), shaped reward net [32] / [32, 32], state-only g");
     if opts.with_reference {
         let r = reference_figures(opts, threads, true, true)?;
-        let sb3 = r["ppo_update_seconds"].as_f64().context("no ppo_update_seconds from SB3")?;
         let imit = r["airl_disc_update_seconds"].as_f64().context("no airl_disc_update_seconds from imitation")?;
-        let ours = out["ppo_update_seconds"].as_f64().expect("set above");
-        out["sb3_ppo_update_seconds"] = json!(sb3);
-        out["sb3_ppo_update_samples_per_s"] = json!(2048.0 * 10.0 / sb3);
-        out["ppo_vs_sb3_update_ratio"] = json!(sb3 / ours);
+        pnp_learner::bench::add_sb3_figures(&mut out, &r)?;
         out["imitation_disc_update_seconds"] = json!(imit);
         out["imitation_disc_updates_per_s"] = json!(1.0 / imit);
         out["airl_vs_imitation_update_ratio"] = json!(imit / disc);
-        out["reference_torch"] = r["torch_version"].clone();
     }
     out["load_average_1min"] = json!(std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next().map(String::from)));
     Ok(out)
