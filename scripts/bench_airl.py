@@ -29,7 +29,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_learning import load_pnp_nets  # noqa: E402
+from bench_learning import CLONE_SECTIONS, load_pnp_nets  # noqa: E402
 
 SPEC = """# scripts/bench_airl.py: the main job's demos, clone and airl-pick.
 name = "bench-airl"
@@ -43,28 +43,7 @@ demos = "smooth"
 bc = "smooth"
 airl-pick = "smooth"
 
-[seeds]
-base = {seed}
-
-[cluster]
-actors = 1
-workcells_per_actor = 1
-transport = "iceoryx2"
-mode = "sync"
-
-[demos]
-pick_episodes = 20
-place_episodes = 20
-
-[demos.noise]
-action_sigma = [0.0821, 0.0821, 0.3012, 0.0498]
-near_fraction = 1.0
-grip_sigma = 0.0821
-
-[bc]
-gradient_steps = 2_000
-log_std_init = [-2.5, -2.5, -1.2, -3.0, -2.5]
-
+""" + CLONE_SECTIONS + """
 [airl]
 learn_offset = true
 n_disc_updates_per_round = 4

@@ -46,20 +46,9 @@ import time
 
 import numpy as np
 
-SPEC = """# scripts/bench_learning.py: stage 2 of no-airl.toml with independent exploration noise.
-name = "bench-learning"
-phases = ["demos", "bc", "stage2"]
-observation_layout = "sensing"
-observation_scaling = true
-action_mode = "residual"
-
-[scenario]
-demos = "smooth"
-bc = "smooth"
-stage2 = "worn"
-eval = "worn"
-
-[seeds]
+# The main job's demonstrations and clone (`assets/runs/default.toml`) on one synchronous actor,
+# the start of both this benchmark and `bench_airl.py` (a format string: `{seed}`).
+CLONE_SECTIONS = """[seeds]
 base = {seed}
 
 [cluster]
@@ -80,7 +69,22 @@ grip_sigma = 0.0821
 [bc]
 gradient_steps = 2_000
 log_std_init = [-2.5, -2.5, -1.2, -3.0, -2.5]
+"""
 
+SPEC = """# scripts/bench_learning.py: stage 2 of no-airl.toml with independent exploration noise.
+name = "bench-learning"
+phases = ["demos", "bc", "stage2"]
+observation_layout = "sensing"
+observation_scaling = true
+action_mode = "residual"
+
+[scenario]
+demos = "smooth"
+bc = "smooth"
+stage2 = "worn"
+eval = "worn"
+
+""" + CLONE_SECTIONS + """
 [stage2]
 total_timesteps = {steps}
 w_airl_pick = 0.0
