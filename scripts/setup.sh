@@ -27,6 +27,9 @@ PY_TEST_MODULES=(stable_baselines3 imitation safetensors tensorboard gymnasium o
 # scripts/render_glb_frame.py (tests/render_glb.rs) draws a frame of a 3-D replay.
 PY_TEST_REQS+=("matplotlib" "trimesh")
 PY_TEST_MODULES+=(matplotlib trimesh)
+# scripts/bench_mujoco.py steps a MuJoCo model of the cell beside pnp's (docs/workcell.md).
+PY_TEST_REQS+=("mujoco==4.2.0")
+PY_TEST_MODULES+=(mujoco)
 MATURIN_VERSION="1.16.*"        # builds pnp_gym (gym/), the workcell as a Python package
 IMITATION_VERSION="1.0.1"       # pins an old stable-baselines3, so installed with --no-deps
 
