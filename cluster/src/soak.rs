@@ -110,11 +110,9 @@ pub struct SoakReport {
     #[serde(skip)]
     pub update_intervals_s: Vec<f64>,
     /// Resident memory and open files, the most any incarnation of each process had, and how
-    /// much one grew from its first sample after warm-up to its last.
-    pub rss_mb_max: BTreeMap<String, f64>,
-    pub rss_growth_mb_max: BTreeMap<String, f64>,
-    pub open_files_max: BTreeMap<String, u64>,
-    pub open_files_growth_max: BTreeMap<String, i64>,
+    /// much one grew from its first sample after warm-up to its last, with what grew.
+    #[serde(flatten)]
+    pub usage: Usage,
     /// What went wrong, in words (empty when all held).
     pub problems: Vec<String>,
 }
@@ -123,9 +121,35 @@ pub struct SoakReport {
 /// warm-up and the last one.
 struct Incarnation {
     role: String,
-    first: Option<(u64, u64)>,
-    last: (u64, u64),
+    first: Option<Sample>,
+    last: Sample,
     seen_since: Instant,
+}
+
+/// A process's resident memory (kB), split as the kernel counts it, and its open files by what
+/// each one is (`socket`, `pipe`, `anon_inode:...`, or the path).
+#[derive(Clone, Default)]
+struct Sample {
+    rss_kb: u64,
+    anon_kb: u64,
+    file_kb: u64,
+    shmem_kb: u64,
+    files: BTreeMap<String, i64>,
+}
+
+impl Sample {
+    fn open_files(&self) -> u64 {
+        self.files.values().sum::<i64>() as u64
+    }
+}
+
+/// An fd's target with the inode number of sockets, pipes and the like left out, so that two
+/// samples count kinds, not instances.
+fn file_kind(target: &str) -> String {
+    match target.split_once(":[") {
+        Some((kind, _)) => kind.to_string(),
+        None => target.to_string(),
+    }
 }
 
 /// Progress of the run as `pnp train` prints it: `  <phase>: <steps> steps, update <u>, ...`.
@@ -165,12 +189,20 @@ fn role_kind(role: &str) -> &str {
     if role.starts_with("actor") { "actor" } else { role }
 }
 
-/// Resident memory (kB) and open files of a process.
-fn usage(pid: u32) -> Option<(u64, u64)> {
+/// Resident memory and open files of a process.
+fn usage(pid: u32) -> Option<Sample> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let rss = status.lines().find_map(|l| l.strip_prefix("VmRSS:"))?.trim().trim_end_matches("kB").trim().parse().ok()?;
-    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64;
-    Some((rss, fds))
+    let kb = |key: &str| -> Option<u64> {
+        status.lines().find_map(|l| l.strip_prefix(key))?.trim().trim_end_matches("kB").trim().parse().ok()
+    };
+    let mut files = BTreeMap::new();
+    for fd in std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.flatten() {
+        // An fd closed between the listing and the readlink is simply not counted.
+        if let Ok(target) = std::fs::read_link(fd.path()) {
+            *files.entry(file_kind(&target.to_string_lossy())).or_insert(0) += 1;
+        }
+    }
+    Some(Sample { rss_kb: kb("VmRSS:")?, anon_kb: kb("RssAnon:")?, file_kb: kb("RssFile:")?, shmem_kb: kb("RssShmem:")?, files })
 }
 
 /// Samples are taken from this long after a process starts (libtorch and the cell loaded).
@@ -187,38 +219,60 @@ pub(crate) struct Sampler {
 pub struct Usage {
     pub rss_mb_max: BTreeMap<String, f64>,
     pub rss_growth_mb_max: BTreeMap<String, f64>,
+    /// The growth of the process that grew most, split into private memory (`anon`: heap and
+    /// stacks), mapped files (`file`: libraries) and shared memory (`shmem`: iceoryx2's pools,
+    /// whose pages become resident as they are first used).
+    pub rss_growth_mb_by_kind: BTreeMap<String, BTreeMap<String, f64>>,
     pub open_files_max: BTreeMap<String, u64>,
     pub open_files_growth_max: BTreeMap<String, i64>,
+    /// For the process whose open files grew most: what it held at its last sample and not at
+    /// its first (positive), or the other way round (negative), by kind of file.
+    pub open_files_changed: BTreeMap<String, BTreeMap<String, i64>>,
 }
 
 impl Sampler {
     pub(crate) fn sample(&mut self, pid: u32, role: &str) {
         let Some(u) = usage(pid) else { return };
-        let p = self.procs.entry(pid).or_insert_with(|| Incarnation { role: role.to_string(), first: None, last: u, seen_since: Instant::now() });
-        p.last = u;
+        let p = self.procs.entry(pid).or_insert_with(|| Incarnation { role: role.to_string(), first: None, last: u.clone(), seen_since: Instant::now() });
         if p.first.is_none() && p.seen_since.elapsed() >= WARM_UP {
-            p.first = Some(u);
+            p.first = Some(u.clone());
         }
+        p.last = u;
     }
 
     fn report(&self, r: &mut SoakReport) {
-        let u = self.usage();
-        (r.rss_mb_max, r.rss_growth_mb_max, r.open_files_max, r.open_files_growth_max) = (u.rss_mb_max, u.rss_growth_mb_max, u.open_files_max, u.open_files_growth_max);
+        r.usage = self.usage();
     }
 
     pub(crate) fn usage(&self) -> Usage {
+        let mb = |kb: u64| kb as f64 / 1024.0;
         let mut r = Usage::default();
         for p in self.procs.values() {
             let role = role_kind(&p.role).to_string();
             let rss = r.rss_mb_max.entry(role.clone()).or_default();
-            *rss = rss.max(p.last.0 as f64 / 1024.0);
+            *rss = rss.max(mb(p.last.rss_kb));
             let fds = r.open_files_max.entry(role.clone()).or_default();
-            *fds = (*fds).max(p.last.1);
-            if let Some(first) = p.first {
-                let g = r.rss_growth_mb_max.entry(role.clone()).or_insert(f64::MIN);
-                *g = g.max((p.last.0 as f64 - first.0 as f64) / 1024.0);
-                let f = r.open_files_growth_max.entry(role).or_insert(i64::MIN);
-                *f = (*f).max(p.last.1 as i64 - first.1 as i64);
+            *fds = (*fds).max(p.last.open_files());
+            let Some(first) = &p.first else { continue };
+            let growth = mb(p.last.rss_kb) - mb(first.rss_kb);
+            let g = r.rss_growth_mb_max.entry(role.clone()).or_insert(f64::MIN);
+            if growth > *g {
+                *g = growth;
+                let by_kind = [("anon", p.last.anon_kb, first.anon_kb), ("file", p.last.file_kb, first.file_kb), ("shmem", p.last.shmem_kb, first.shmem_kb)];
+                r.rss_growth_mb_by_kind.insert(role.clone(), by_kind.iter().map(|(k, last, first)| (k.to_string(), mb(*last) - mb(*first))).collect());
+            }
+            let files_growth = p.last.open_files() as i64 - first.open_files() as i64;
+            let f = r.open_files_growth_max.entry(role.clone()).or_insert(i64::MIN);
+            if files_growth > *f {
+                *f = files_growth;
+                let mut changed = BTreeMap::new();
+                for kind in p.last.files.keys().chain(first.files.keys()) {
+                    let d = p.last.files.get(kind).copied().unwrap_or(0) - first.files.get(kind).copied().unwrap_or(0);
+                    if d != 0 {
+                        changed.insert(kind.clone(), d);
+                    }
+                }
+                r.open_files_changed.insert(role, changed);
             }
         }
         r
@@ -611,5 +665,29 @@ mod tests {
         assert!(s.contains("airl-place past 4608 steps") && s.contains("SIGKILL of the actor"), "{s}");
         w.observe("000001-soak running phase=eval", Instant::now(), &mut r);
         assert_eq!(w.stalled(), None, "eval prints no progress lines");
+    }
+
+    #[test]
+    fn the_process_that_grew_most_says_what_it_gained() {
+        let sample = |rss_kb, shmem_kb, files: &[(&str, i64)]| Sample {
+            rss_kb,
+            anon_kb: rss_kb - shmem_kb,
+            file_kb: 0,
+            shmem_kb,
+            files: files.iter().map(|(k, n)| (k.to_string(), *n)).collect(),
+        };
+        let mut s = Sampler::default();
+        let t = Instant::now();
+        let inc = |first, last| Incarnation { role: "actor a0".into(), first: Some(first), last, seen_since: t };
+        s.procs.insert(1, inc(sample(1024, 0, &[("socket", 2)]), sample(2048, 0, &[("socket", 2)])));
+        s.procs.insert(2, inc(sample(1024, 0, &[("socket", 2), ("/dev/null", 1)]), sample(4096, 2048, &[("socket", 5)])));
+        let u = s.usage();
+        assert_eq!(u.rss_growth_mb_max["actor"], 3.0);
+        assert_eq!(u.rss_growth_mb_by_kind["actor"]["shmem"], 2.0);
+        assert_eq!(u.rss_growth_mb_by_kind["actor"]["anon"], 1.0);
+        assert_eq!(u.open_files_growth_max["actor"], 2);
+        assert_eq!(u.open_files_changed["actor"], BTreeMap::from([("socket".to_string(), 3), ("/dev/null".to_string(), -1)]));
+        assert_eq!(file_kind("socket:[123456]"), "socket");
+        assert_eq!(file_kind("/dev/shm/iox2_abc"), "/dev/shm/iox2_abc");
     }
 }
