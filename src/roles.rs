@@ -60,6 +60,10 @@ pub struct LearnerArgs {
     /// --discriminator).
     #[arg(long)]
     pub discriminator_ca: Option<PathBuf>,
+    /// Where PPO and behaviour cloning run for every run this learner trains (`cpu`, `cuda`,
+    /// `cuda:N`); without it, each run's `cluster.learner_device`. Actors stay on CPU.
+    #[arg(long)]
+    pub device: Option<pnp_common::DeviceName>,
     #[command(flatten)]
     pub common: Common,
 }
@@ -71,6 +75,9 @@ pub struct DiscArgs {
     pub state: PathBuf,
     #[arg(long, default_value = pnp_cluster::DEFAULT_DISCRIMINATOR_ADDR)]
     pub listen: SocketAddr,
+    /// Where the discriminator trains: `cpu`, `cuda` or `cuda:N`.
+    #[arg(long, default_value = "cpu")]
+    pub device: pnp_common::DeviceName,
     /// PEM certificate chain: serve TLS (with --tls-key).
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -204,6 +211,7 @@ pub fn learner(a: LearnerArgs) -> Result<()> {
         checkpoint_every: a.checkpoint_every,
         tls: a.tls_cert.zip(a.tls_key),
         discriminator_ca: a.discriminator_ca,
+        device: a.device,
     };
     pnp_cluster::learner::run(&opts, stop_flag()?)
 }
@@ -217,7 +225,7 @@ pub fn discriminator(a: DiscArgs) -> Result<()> {
         listen: a.listen,
         state_dir: a.state,
         token,
-        device: pnp_common::nets::default_device(),
+        device: a.device.open().context("pnp discriminator --device")?,
         tls: match (&a.tls_cert, &a.tls_key) {
             (Some(cert), Some(key)) => Some(token::server_tls(cert, key)?),
             _ => None,

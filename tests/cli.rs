@@ -33,6 +33,11 @@ fn bad_arguments_get_a_clear_error_and_a_non_zero_exit() {
         (vec!["eval", "--seed", "18446744073709551616", "--episodes", "1"], "--seed must be at most 18446744073709551615"),
         (vec!["train", "small", "--runs", "target/cli-set-test-runs", "--set", "ppo.lr=1"], "unknown field `lr`"),
         (vec!["train", "small", "--runs", "target/cli-set-test-runs", "--set", "ppo.n_steps"], "KEY=VALUE"),
+        (vec!["train", "small", "--runs", "target/cli-set-test-runs", "--set", "cluster.learner_device=gpu"], "unknown device `gpu`: expected `cpu`, `cuda` or `cuda:N`"),
+        // No machine this runs on has 64 GPUs; refused before any process starts, naming the key.
+        (vec!["train", "small", "--runs", "target/cli-set-test-runs", "--set", "cluster.discriminator_device=cuda:63"], "`cluster.discriminator_device = \"cuda:63\"` of spec small: device `cuda:63`: libtorch"),
+        (vec!["discriminator", "--state", "target/cli-device-test-disc", "--listen", "127.0.0.1:0", "--device", "cuda:63"], "pnp discriminator --device: device `cuda:63`: libtorch"),
+        (vec!["learner", "--device", "tpu"], "unknown device `tpu`"),
     ] {
         let out = pnp(&args);
         let err = String::from_utf8_lossy(&out.stderr);

@@ -21,6 +21,7 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use pnp_common::DeviceName;
 use pnp_proto::v1 as pb;
 
 use crate::ctl::{self, Ctl};
@@ -235,14 +236,14 @@ impl Drop for InProcess {
 /// and discriminator processes (behaviour cloning and the discriminator's training are not
 /// bit-identical across thread counts; the actors' batch-of-one inference is, and the PPO update
 /// sets one thread itself).
-pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyhow::Result<InProcess> {
+pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str, disc_device: DeviceName) -> anyhow::Result<InProcess> {
     std::fs::create_dir_all(runs_dir)?;
     let token = token();
     let disc = pnp_discriminator::service::DiscServer::start(pnp_discriminator::service::DiscServerOptions {
         listen: addr("127.0.0.1:0"),
         state_dir: runs_dir.join("discriminator"),
         token: Some(token.clone()),
-        device: pnp_common::nets::default_device(),
+        device: disc_device.open()?,
         tls: None,
     })?;
     let (control, actor) = (free_port()?, free_port()?);
@@ -259,6 +260,7 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
         checkpoint_every: crate::learner::DEFAULT_CHECKPOINT_EVERY,
         tls: None,
         discriminator_ca: None,
+        device: None,
     };
     let mut cluster = InProcess { control_url: format!("http://127.0.0.1:{control}"), token: token.clone(), disc: Some(disc), learner: None, actors: Vec::new() };
     let stop = Arc::new(AtomicBool::new(false));
@@ -299,14 +301,15 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str) -> anyh
     Ok(cluster)
 }
 
-/// Starts discriminator, learner and `actors` actors; returns once the control API answers.
-pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str, log_format: &str) -> anyhow::Result<Cluster> {
-    Ok(start_cluster_serving_metrics(exe, runs_dir, actors, transport, log_format, false)?.0)
+/// Starts discriminator (on `disc_device`), learner and `actors` actors; returns once the
+/// control API answers.
+pub fn start_cluster(exe: &Path, runs_dir: &Path, actors: usize, transport: &str, log_format: &str, disc_device: DeviceName) -> anyhow::Result<Cluster> {
+    Ok(start_cluster_serving_metrics(exe, runs_dir, actors, transport, log_format, false, disc_device)?.0)
 }
 
 /// As [`start_cluster`]; with `metrics`, the learner and each actor also serve Prometheus
 /// metrics on a free loopback port, returned as `(role, address)` (learner first).
-pub fn start_cluster_serving_metrics(exe: &Path, runs_dir: &Path, actors: usize, transport: &str, log_format: &str, metrics: bool) -> anyhow::Result<(Cluster, Vec<(String, String)>)> {
+pub fn start_cluster_serving_metrics(exe: &Path, runs_dir: &Path, actors: usize, transport: &str, log_format: &str, metrics: bool, disc_device: DeviceName) -> anyhow::Result<(Cluster, Vec<(String, String)>)> {
     let mut served = Vec::new();
     let mut metrics_arg = |role: &str| -> anyhow::Result<Vec<String>> {
         if !metrics {
@@ -344,7 +347,7 @@ pub fn start_cluster_serving_metrics(exe: &Path, runs_dir: &Path, actors: usize,
     spawn(
         &mut cluster,
         "discriminator",
-        vec!["discriminator".into(), "--state".into(), runs_dir.join("discriminator").display().to_string(), "--listen".into(), format!("127.0.0.1:{disc}"), "--log-format".into(), lf.clone()],
+        vec!["discriminator".into(), "--state".into(), runs_dir.join("discriminator").display().to_string(), "--listen".into(), format!("127.0.0.1:{disc}"), "--device".into(), disc_device.to_string(), "--log-format".into(), lf.clone()],
     )?;
     let mut learner = vec![
         "learner".into(),
@@ -483,12 +486,17 @@ pub fn train(opts: &TrainOptions) -> anyhow::Result<pb::Run> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&interrupted))?;
     }
+    // Both devices are checked before any process starts: a GPU this machine lacks is a clear
+    // error now, not a discriminator that fails at every restart.
+    for (key, d) in [("cluster.learner_device", spec.cluster.learner_device), ("cluster.discriminator_device", spec.cluster.discriminator_device)] {
+        d.open().with_context(|| format!("`{key} = \"{d}\"` of spec {}", opts.spec))?;
+    }
     let resume = choose_run(opts, &spec)?;
     let (mut cluster, logs): (Box<dyn Running>, String) = if opts.in_process {
-        (Box::new(start_in_process(&opts.runs_dir, spec.cluster.actors, &opts.transport)?), opts.runs_dir.join("cluster-logs/in-process.log").display().to_string())
+        (Box::new(start_in_process(&opts.runs_dir, spec.cluster.actors, &opts.transport, spec.cluster.discriminator_device)?), opts.runs_dir.join("cluster-logs/in-process.log").display().to_string())
     } else {
         let exe = std::env::current_exe()?;
-        (Box::new(start_cluster(&exe, &opts.runs_dir, spec.cluster.actors, &opts.transport, &opts.log_format)?), opts.runs_dir.join("cluster-logs").display().to_string())
+        (Box::new(start_cluster(&exe, &opts.runs_dir, spec.cluster.actors, &opts.transport, &opts.log_format, spec.cluster.discriminator_device)?), opts.runs_dir.join("cluster-logs").display().to_string())
     };
     let (control_url, token) = cluster.control();
     let c = Ctl::connect(&control_url, Some(token.clone()))?;

@@ -88,7 +88,7 @@ pub fn load(o: &LoadOptions) -> anyhow::Result<LoadReport> {
     std::fs::create_dir_all(&o.runs_dir).with_context(|| format!("creating {}", o.runs_dir.display()))?;
     let spec_path = o.runs_dir.join("load.toml");
     std::fs::write(&spec_path, spec(o))?;
-    let (cluster, metrics) = crate::embedded::start_cluster_serving_metrics(&o.exe, &o.runs_dir, o.actors, &o.transport, "human", true)?;
+    let (cluster, metrics) = crate::embedded::start_cluster_serving_metrics(&o.exe, &o.runs_dir, o.actors, &o.transport, "human", true, pnp_common::DeviceName::Cpu)?;
     let ctl = Ctl::connect(&cluster.control_url, Some(cluster.token.clone()))?;
     let run = ctl.start(&spec_path.display().to_string())?;
     let t0 = Instant::now();

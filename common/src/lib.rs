@@ -4,10 +4,12 @@
 pub mod assignment;
 pub mod atomic_file;
 pub mod dataset;
+pub mod device;
 pub mod layout;
 pub mod nets;
 pub mod runspec;
 
 pub use atomic_file::write_atomic;
+pub use device::{DeviceError, DeviceName};
 pub use dataset::{DatasetError, DemoDataset, DemoMeta, DemoPhase, Episode, Outcome, Transition};
 pub use layout::{LayoutMismatch, ObsLayout};

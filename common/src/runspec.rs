@@ -17,6 +17,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use crate::device::DeviceName;
 use crate::nets::Activation;
 
 /// The `default` preset (the README's main job), as shipped.
@@ -333,11 +334,27 @@ pub struct Cluster {
     /// refused in `sync` mode, where it is 0 by construction).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_policy_lag: Option<u64>,
+    /// Where the learner's PPO and behaviour cloning run: `cpu` (the default), `cuda` or
+    /// `cuda:N` (`pnp learner --device` overrides it on a host). The actors run on CPU always.
+    #[serde(skip_serializing_if = "DeviceName::is_cpu")]
+    pub learner_device: DeviceName,
+    /// Where the discriminator trains, for the discriminator `pnp train` starts (a standalone
+    /// `pnp discriminator` takes `--device`).
+    #[serde(skip_serializing_if = "DeviceName::is_cpu")]
+    pub discriminator_device: DeviceName,
 }
 
 impl Default for Cluster {
     fn default() -> Self {
-        Self { actors: 1, workcells_per_actor: 1, transport: TransportKind::Iceoryx2, mode: SyncMode::Sync, max_policy_lag: None }
+        Self {
+            actors: 1,
+            workcells_per_actor: 1,
+            transport: TransportKind::Iceoryx2,
+            mode: SyncMode::Sync,
+            max_policy_lag: None,
+            learner_device: DeviceName::Cpu,
+            discriminator_device: DeviceName::Cpu,
+        }
     }
 }
 

@@ -54,12 +54,8 @@ impl Default for BenchOpts {
 
 impl BenchOpts {
     pub fn tch_device(&self) -> anyhow::Result<tch::Device> {
-        match self.device.as_str() {
-            "cpu" => Ok(tch::Device::Cpu),
-            "cuda" if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
-            "cuda" => anyhow::bail!("bench device `cuda` requested, but libtorch sees no CUDA device"),
-            other => anyhow::bail!("bench device must be `cpu` or `cuda`, got `{other}`"),
-        }
+        let name: pnp_common::DeviceName = self.device.parse().map_err(|e| anyhow::anyhow!("bench device: {e}"))?;
+        Ok(name.open()?)
     }
 
     /// The same options at Stable-Baselines3's default PPO sizes: `[64, 64]` nets, minibatch 64

@@ -20,6 +20,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use pnp_common::runspec::{Phase, RunSpec};
+use pnp_common::DeviceName;
 use pnp_learner::registry::{PhaseStatus, RunStatus, RunStore};
 use pnp_proto::LayoutHash;
 use pnp_transport::StreamSpec;
@@ -54,6 +55,9 @@ pub struct LearnerOptions {
     /// A PEM CA certificate: the learner talks TLS to the discriminator (an `https://`
     /// `discriminator_url`) and trusts this CA.
     pub discriminator_ca: Option<PathBuf>,
+    /// Where PPO runs for every run this learner trains; `None`: each run's
+    /// `cluster.learner_device`.
+    pub device: Option<DeviceName>,
 }
 
 /// Prometheus metrics of the learner.
@@ -171,6 +175,10 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
 #[allow(clippy::too_many_arguments)]
 fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec, actors: &Arc<Actors>, progress: &Progress, metrics: &LearnerMetrics, stop: &AtomicBool) -> anyhow::Result<()> {
     let layout = pnp_actor::task::obs::layout(&spec.layout_name()).context("observation layout")?;
+    let device = match opts.device {
+        Some(d) => d.open().context("pnp learner --device")?,
+        None => spec.cluster.learner_device.open().context("the run's cluster.learner_device")?,
+    };
     let hash = LayoutHash::from_hex(&layout.hash()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut sspec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
     sspec.send_timeout = Duration::from_secs(120);
@@ -212,6 +220,7 @@ fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec
         log,
         metrics,
         checkpoint_every: opts.checkpoint_every.max(1),
+        device,
     };
     for &phase in &spec.phases {
         let rec = store.registry.phase(run_id, phase)?;

@@ -67,6 +67,8 @@ pub struct RunCtx<'a> {
     pub metrics: &'a super::LearnerMetrics,
     /// A PPO checkpoint every this many updates (and at the end of a phase and on stop).
     pub checkpoint_every: u64,
+    /// Where PPO and behaviour cloning run. Stage 2's frozen reward nets label on the CPU.
+    pub device: Device,
 }
 
 impl RunCtx<'_> {
@@ -230,7 +232,7 @@ fn bc(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
         data.add(&DemoDataset::from_bytes(&bytes, Path::new(name), Some(&ctx.layout))?);
     }
     let seed = ctx.spec.seeds.of(Phase::Bc);
-    let mut ppo = Ppo::new(ppo_config(ctx.spec), ctx.layout.dim(), ACT_DIM, seed, 0, Device::Cpu)?;
+    let mut ppo = Ppo::new(ppo_config(ctx.spec), ctx.layout.dim(), ACT_DIM, seed, 0, ctx.device)?;
     let b = ctx.spec.bc.clone();
     let env = ctx.env_config(Phase::Bc)?;
     let fits = b.dagger_rounds as u64 + 1;
@@ -335,7 +337,7 @@ fn newest_intact_checkpoint(ctx: &RunCtx, phase: Phase) -> anyhow::Result<Option
     // Sorted by name, and so by update count (zero-padded).
     let mut names: Vec<String> = ctx.store.artifacts.manifest(ctx.run_id)?.entries().into_iter().map(|e| e.name).filter(|n| n.starts_with(&prefix)).collect();
     while let Some(name) = names.pop() {
-        let loaded = ctx.store.load(ctx.run_id, &name).map_err(anyhow::Error::from).and_then(|bytes| Ok(Ppo::load_checkpoint_bytes(Path::new(&name), &bytes, &ctx.layout, Device::Cpu)?));
+        let loaded = ctx.store.load(ctx.run_id, &name).map_err(anyhow::Error::from).and_then(|bytes| Ok(Ppo::load_checkpoint_bytes(Path::new(&name), &bytes, &ctx.layout, ctx.device)?));
         match loaded {
             Ok(ppo) => {
                 tracing::info!(run = ctx.run_id, checkpoint = %name, steps = ppo.counters.num_timesteps, "resuming from checkpoint");
@@ -363,7 +365,7 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
     let mut ppo = match newest_intact_checkpoint(ctx, phase)? {
         Some(ppo) => ppo,
         None => {
-            let mut ppo = Ppo::new(cfg.clone(), ctx.layout.dim(), ACT_DIM, ctx.spec.seeds.of(phase), t.total, Device::Cpu)?;
+            let mut ppo = Ppo::new(cfg.clone(), ctx.layout.dim(), ACT_DIM, ctx.spec.seeds.of(phase), t.total, ctx.device)?;
             if let Some(w) = &t.init {
                 ppo.load_nets_bytes(Path::new(&w.name), &w.bytes, &ctx.layout)?;
                 tracing::info!(run = ctx.run_id, phase = phase.as_str(), from = %w.name, "warm start");

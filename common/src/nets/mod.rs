@@ -29,11 +29,5 @@ pub use reward::{RewardNet, RewardNetArch, RewardNetKind};
 #[cfg(feature = "torch")]
 pub use running_norm::RunningNorm;
 
-/// CUDA where available, else CPU: the same code runs on both.
-#[cfg(feature = "torch")]
-pub fn default_device() -> tch::Device {
-    tch::Device::cuda_if_available()
-}
-
 #[cfg(all(test, feature = "torch"))]
 mod tests;
