@@ -190,6 +190,54 @@ fn run<T: Transport>(mut t: T, opts: &BenchTransportOpts) -> anyhow::Result<serd
     }))
 }
 
+/// What bounds a transport on this machine, measured with no transport at all, in one thread:
+/// the sender's validated encode and the receiver's checked decode of the same chunks (the work
+/// every transport pays), and memory bandwidth (`memcpy` of one chunk, cache-resident, and of a
+/// 64 MiB buffer, from DRAM).
+fn bounds(opts: &BenchTransportOpts, spec: &StreamSpec) -> anyhow::Result<serde_json::Value> {
+    let meta = pnp_proto::ChunkMeta { layout_hash: spec.layout_hash, policy_version: 1, ..Default::default() };
+    let chunks: Vec<RolloutChunk> = (0..4).map(|k| RolloutChunk::synthetic(meta, opts.t_steps, opts.obs_dim, opts.act_dim, k)).collect();
+    let len = chunks[0].encoded_len();
+    let expect = spec.chunk_expect();
+    let n = opts.throughput_chunks.max(4);
+    let mut bufs = vec![vec![0u8; len]; 4];
+    let t0 = Instant::now();
+    for i in 0..n {
+        chunks[i % 4].encode_into(&mut bufs[i % 4])?;
+    }
+    let encode_us = t0.elapsed().as_secs_f64() * 1e6 / n as f64;
+    let mut into = RolloutChunk::zeros(meta, opts.t_steps, opts.obs_dim, opts.act_dim);
+    let t0 = Instant::now();
+    for i in 0..n {
+        into.decode_from(&bufs[i % 4], &expect)?;
+        std::hint::black_box(&into);
+    }
+    let decode_us = t0.elapsed().as_secs_f64() * 1e6 / n as f64;
+    let copy_gb_s = |bytes: usize, reps: usize| {
+        let src = vec![1u8; bytes];
+        let mut dst = vec![0u8; bytes];
+        dst.copy_from_slice(&src);
+        let t0 = Instant::now();
+        for _ in 0..reps {
+            dst.copy_from_slice(std::hint::black_box(&src));
+            std::hint::black_box(&mut dst);
+        }
+        (bytes * reps) as f64 / t0.elapsed().as_secs_f64() / 1e9
+    };
+    let chunk_copy = copy_gb_s(len, n);
+    let dram_copy = copy_gb_s(64 << 20, 8);
+    Ok(json!({
+        "encode_us_per_chunk": encode_us,
+        "decode_us_per_chunk": decode_us,
+        // Each end on a core of its own: the slower end's work per chunk; both on one core: the sum.
+        "codec_bound_chunks_per_s_two_cores": 1e6 / encode_us.max(decode_us),
+        "codec_bound_chunks_per_s_one_core": 1e6 / (encode_us + decode_us),
+        "memcpy_gb_per_s_chunk_in_cache": chunk_copy,
+        "memcpy_gb_per_s_dram": dram_copy,
+        "memcpy_us_per_chunk_dram": len as f64 / (dram_copy * 1e3),
+    }))
+}
+
 /// Runs the benchmark over iceoryx2 and gRPC (loopback) and returns
 /// `{ "shm": {...}, "grpc": {...}, "shm_vs_grpc_throughput_ratio", "grpc_vs_shm_latency_ratio", ... }`.
 pub fn bench_transport(opts: &BenchTransportOpts) -> anyhow::Result<serde_json::Value> {
@@ -202,6 +250,8 @@ pub fn bench_transport(opts: &BenchTransportOpts) -> anyhow::Result<serde_json::
     let retries = crate::shm::UNDELIVERED_RETRIES.load(std::sync::atomic::Ordering::Relaxed);
     let grpc = run(GrpcTransport::new("127.0.0.1:0".parse()?, spec), opts)?;
     let f = |v: &serde_json::Value, path: &[&str]| path.iter().fold(v, |v, k| &v[*k]).as_f64().unwrap_or(f64::NAN);
+    let bound = bounds(opts, &spec)?;
+    let two_cores = f(&bound, &["codec_bound_chunks_per_s_two_cores"]);
     Ok(json!({
         "t_steps": opts.t_steps,
         "obs_dim": opts.obs_dim,
@@ -213,5 +263,12 @@ pub fn bench_transport(opts: &BenchTransportOpts) -> anyhow::Result<serde_json::
         "shm_vs_grpc_throughput_ratio": f(&shm, &["chunks_per_s"]) / f(&grpc, &["chunks_per_s"]),
         "grpc_vs_shm_latency_p50_ratio": f(&grpc, &["latency", "p50_us"]) / f(&shm, &["latency", "p50_us"]),
         "grpc_vs_shm_weights_latency_p50_ratio": f(&grpc, &["weights", "latency", "p50_us"]) / f(&shm, &["weights", "latency", "p50_us"]),
+        "bound": bound,
+        // How close each transport comes to the codec's limit, and the most any transport could
+        // reach over this gRPC run: a ratio of 4 is out of reach where this is below 4.
+        "shm_share_of_codec_bound": f(&shm, &["chunks_per_s"]) / two_cores,
+        "grpc_share_of_codec_bound": f(&grpc, &["chunks_per_s"]) / two_cores,
+        "codec_bound_vs_grpc_ratio": two_cores / f(&grpc, &["chunks_per_s"]),
+        "load_average_1min": std::fs::read_to_string("/proc/loadavg").ok().and_then(|l| l.split_whitespace().next()?.parse::<f64>().ok()),
     }))
 }
