@@ -198,6 +198,15 @@ enum BenchWhat {
         /// PPO rounds of 2048 steps per workcell for each configuration.
         #[arg(long, default_value_t = 6)]
         rounds: u64,
+        /// Actor processes, a configuration each (sync and async): `--actors 1,2,4`.
+        #[arg(long, value_delimiter = ',', default_values_t = [1, 2])]
+        actors: Vec<usize>,
+        /// Workcells stepped by each actor.
+        #[arg(long, default_value_t = 1)]
+        workcells: usize,
+        /// `iceoryx2`, `grpc`, or both: `--transport iceoryx2,grpc`.
+        #[arg(long, value_delimiter = ',', default_value = "iceoryx2")]
+        transport: Vec<String>,
         #[arg(long)]
         json: bool,
     },
@@ -255,6 +264,9 @@ enum BenchWhat {
         /// Skip the Python reference measurements.
         #[arg(long)]
         no_reference: bool,
+        /// Where pnp's update runs: `cpu`, `cuda` or `cuda:N` (the references stay on CPU).
+        #[arg(long, default_value = "cpu")]
+        device: String,
         #[arg(long)]
         json: bool,
     },
@@ -566,8 +578,15 @@ fn run(cli: Cli) -> Result<()> {
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);
             }
         }
-        Command::Bench { what: BenchWhat::Cluster { rounds, json } } => {
-            let v = pnp_cluster::bench::bench_cluster(&pnp_cluster::bench::BenchClusterOpts { rounds: rounds.max(1), ..Default::default() })?;
+        Command::Bench { what: BenchWhat::Cluster { rounds, actors, workcells, transport, json } } => {
+            if let Some(t) = transport.iter().find(|t| !matches!(t.as_str(), "iceoryx2" | "grpc")) {
+                bail!("--transport must be iceoryx2 or grpc, got `{t}`");
+            }
+            if actors.is_empty() || actors.contains(&0) || workcells == 0 {
+                bail!("--actors and --workcells must be at least 1");
+            }
+            let opts = pnp_cluster::bench::BenchClusterOpts { rounds: rounds.max(1), actors, workcells, transports: transport };
+            let v = pnp_cluster::bench::bench_cluster(&opts)?;
             println!("{}", if json { serde_json::to_string(&v)? } else { serde_json::to_string_pretty(&v)? });
         }
         Command::Bench { what: BenchWhat::Soak { minutes, seed, mean_gap, runs, transport, json } } => {
@@ -612,8 +631,8 @@ fn run(cli: Cli) -> Result<()> {
             let v = pnp_transport::bench_transport(&Default::default())?;
             println!("{}", if json { serde_json::to_string(&v)? } else { serde_json::to_string_pretty(&v)? });
         }
-        Command::Bench { what: BenchWhat::Learner { threads, no_reference, json } } => {
-            let opts = pnp_learner::bench::BenchOpts { threads: Some(threads), with_reference: !no_reference, ..Default::default() };
+        Command::Bench { what: BenchWhat::Learner { threads, no_reference, device, json } } => {
+            let opts = pnp_learner::bench::BenchOpts { threads: Some(threads), with_reference: !no_reference, device, ..Default::default() };
             let v = pnp_discriminator::bench::bench_learner(&opts)?;
             if json {
                 println!("{}", serde_json::to_string(&v)?);
