@@ -7,7 +7,7 @@ Each round runs `taskset -c 0 PNP bench env --steps N --k 1 --json` (rapier, sce
 and then the MuJoCo cell for the same N env steps on the same core (this process pins itself to
 it), alternating, so that both sides see the same machine. The MuJoCo side is measured twice per
 round: with MuJoCo's defaults (no sleeping), and with its sleeping enabled (pnp lets resting
-pallets sleep, MuJoCo >= 3.4 can too).
+pallets sleep, and the MuJoCo used here, 4.2.0, can too).
 
 The MuJoCo model is generated here from the project's own numbers: `assets/robot/*.toml` (the
 arm), the defaults in `actor/src/config.rs` with the scenario's `assets/scenarios/worn.toml` on
@@ -17,14 +17,15 @@ below with the name of the file they come from. docs/workcell.md, "Against MuJoC
 model holds and how it differs from pnp's cell.
 
 How the MuJoCo cell is stepped (as `actor/src/bench.rs` steps pnp's):
-- the same random walk: the 4 target coordinates in [-1, 1] each move by U(-0.1, 0.1) per env
-  step, the grip command flips with probability 0.02 per step, a fresh walk each episode;
+- the same random walk, bit for bit (pnp's ChaCha8 streams are reproduced here): the 4 target
+  coordinates in [-1, 1] each move by U(-0.1, 0.1) per env step, the grip command flips with
+  probability 0.02 per step, a fresh walk each episode;
 - the same action space: an absolute tool-down flange target over the same workspace, moved by
   the same speed- and acceleration-limited Cartesian controller, turned into joint targets by a
   tool-down inverse kinematics (closed form, J4 = 0, the branch pnp's working range keeps);
-- fixed 600-step episodes, each reset to the home pose with a random active pallet, the pallets
-  visited before it on the place stack, `worn`'s pose noise, friction and 60 nesting spheres on
-  the active pallet;
+- the same fixed 600-step episodes with the same seeds, each reset to the home pose with pnp's
+  draws: the active pallet, the pallets visited before it on the place stack, `worn`'s pose
+  noise, frictions and 60 nesting spheres on the active pallet;
 - 10 `mj_step` per env step at 1/240 s (one `mj_step(..., nstep=10)` call), joint targets set
   once per env step and ramped linearly over it by MuJoCo's own integrator actuators;
 - the time counted is the whole loop (resets, statistics), as pnp's bench counts it.
@@ -185,7 +186,6 @@ COL = {"world": (WORLD, PALLETS | ROBOT), "pallet": (PALLETS, WORLD | PALLETS | 
 # actor/src/cell/workcell.rs: the stands reach 0.35 m past the outer targets; floor friction 0.6.
 STAND_MARGIN_M = 0.35
 FLOOR_FRICTION = 0.6
-# actor/src/task/env.rs: the worn active pallet's spheres; as many geoms are kept on it.
 # Arm servo bandwidth (our choice: pnp's arm is kinematic, i.e. infinitely stiff; 15 Hz is as
 # stiff as explicit stiffness stays well inside stability at 240 Hz, omega * dt = 0.39).
 ARM_SERVO_HZ = 15.0
@@ -273,8 +273,8 @@ def build_mjcf(cfg, robot, sleep=False, arm_gains=None):
     out.append(f'{indent}<body name="flange" pos="{f(*fl["origin_xyz_m"])}" euler="{f(*fl["origin_rpy_rad"])}" gravcomp="1">')
     indent += "  "
     out.append(f'{indent}<site name="flange" size="0.01"/>')
-    palm_len = G["pad_top_below_flange_m"] - 0.02
-    palm_r = G["open_radius_m"] + G["pad_thickness_m"] + 0.006
+    palm_len = G["pad_top_below_flange_m"] - 0.02  # workcell.rs: the palm ends 2 cm above the pads
+    palm_r = G["open_radius_m"] + G["pad_thickness_m"] + 0.006  # workcell.rs: 6 mm past the open pads
     out.append(f'{indent}<geom name="palm" type="cylinder" pos="0 0 {palm_len / 2:.6g}" size="{f(palm_r, palm_len / 2)}" density="{ARM_DENSITY:g}" {col("robot")}/>')
     pad_z = (G["pad_top_below_flange_m"] + G["pad_bottom_below_flange_m"]) / 2
     pad_half_h = (G["pad_bottom_below_flange_m"] - G["pad_top_below_flange_m"]) / 2
@@ -733,7 +733,7 @@ def bench_mujoco(mujoco, np, cfg, robot, steps, sleep, schedule=None):
     first, actions, resets_at = schedule or bench_schedule(cfg, steps)
     idle_draws = episode_draws(cfg, 7)
     state_n, state_s = [0, 0, 0], [0.0, 0.0, 0.0]
-    ncon_sum = contact_steps = moving_sum = awake_sum = resets = 0
+    ncon_sum = contact_steps = moving_sum = awake_sum = resets = niter_sum = 0
     reset_s = 0.0
     cell.reset(first)
     t0 = time.perf_counter()
@@ -748,6 +748,7 @@ def bench_mujoco(mujoco, np, cfg, robot, steps, sleep, schedule=None):
         state_s[state] += time.perf_counter() - ts
         state_n[state] += 1
         ncon_sum += cell.d.ncon
+        niter_sum += int(cell.d.solver_niter[0])
         contact_steps += cell.arm_pallet_contact()
         moving_sum += cell.moving_pallets()
         awake_sum += cell.awake_pallets()
@@ -781,6 +782,8 @@ def bench_mujoco(mujoco, np, cfg, robot, steps, sleep, schedule=None):
         "step_only_env_steps_per_sec": steps / stepping,
         "us_per_reset": reset_s * 1e6 / max(resets, 1),
         "mean_ncon": ncon_sum / steps,
+        # Newton iterations of the env step's last physics step (MuJoCo's default cap is 100).
+        "mean_solver_iterations": niter_sum / steps,
         "arm_pallet_contact_share": contact_steps / steps,
         "mean_moving_pallets": moving_sum / steps,
         "mean_awake_pallets": awake_sum / steps,
@@ -832,11 +835,10 @@ def main():
 
     t = time.perf_counter()
     schedule = bench_schedule(cfg, a.steps)  # pnp's walk and episodes, drawn once
-    if not a.json:
-        print(f"drew pnp's walk and episodes in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    print(f"drew pnp's walk and episodes in {time.perf_counter() - t:.1f} s", file=sys.stderr)
     rounds = []
     for r in range(a.rounds):
-        row = {}
+        row = {"load_avg_start": os.getloadavg()}
         # Alternate which side goes first, so neither always runs on the warmer machine.
         order = ["pnp", "mujoco", "mujoco_sleep"] if r % 2 == 0 else ["mujoco_sleep", "mujoco", "pnp"]
         for side in order:
@@ -848,9 +850,8 @@ def main():
         row["pnp_vs_mujoco_ratio"] = row["pnp"]["env_steps_per_sec"] / row["mujoco"]["env_steps_per_sec"]
         row["pnp_vs_mujoco_sleep_ratio"] = row["pnp"]["env_steps_per_sec"] / row["mujoco_sleep"]["env_steps_per_sec"]
         rounds.append(row)
-        if not a.json:
-            print(f"round {r + 1}: pnp {row['pnp']['env_steps_per_sec']:.0f}, mujoco {row['mujoco']['env_steps_per_sec']:.0f}, "
-                  f"mujoco+sleep {row['mujoco_sleep']['env_steps_per_sec']:.0f} env steps/s, load {row['load_avg'][0]:.2f}", file=sys.stderr)
+        print(f"round {r + 1}: pnp {row['pnp']['env_steps_per_sec']:.0f}, mujoco {row['mujoco']['env_steps_per_sec']:.0f}, "
+              f"mujoco+sleep {row['mujoco_sleep']['env_steps_per_sec']:.0f} env steps/s, load {row['load_avg'][0]:.2f}", file=sys.stderr)
 
     med = lambda xs: statistics.median(xs)
     col_ = lambda side, key: [row[side][key] for row in rounds]
@@ -880,6 +881,12 @@ def main():
         "mujoco_sleep_mean_awake_pallets": col_("mujoco_sleep", "mean_awake_pallets"),
         "mujoco_step_only_env_steps_per_s": col_("mujoco", "step_only_env_steps_per_sec"),
         "mujoco_sleep_step_only_env_steps_per_s": col_("mujoco_sleep", "step_only_env_steps_per_sec"),
+        "pnp_state_shares": [{c["state"]: c["share_of_steps"] for c in r["pnp"]["states"]} for r in rounds],
+        "mujoco_state_shares": [{c["state"]: c["share_of_steps"] for c in r["mujoco"]["states"]} for r in rounds],
+        "mujoco_sleep_state_shares": [{c["state"]: c["share_of_steps"] for c in r["mujoco_sleep"]["states"]} for r in rounds],
+        "mujoco_solver_iterations": col_("mujoco", "mean_solver_iterations"),
+        "mujoco_sleep_solver_iterations": col_("mujoco_sleep", "mean_solver_iterations"),
+        "load_avg_start": [r["load_avg_start"] for r in rounds],
         "load_avg": [r["load_avg"] for r in rounds],
         "rounds_detail": rounds,
     }
