@@ -103,7 +103,14 @@ impl ThroughputModel {
         let per_actor_steps = 2048.0 * row["workcells_per_actor"].as_f64()?;
         let steps = per_actor_steps * row["actors"].as_f64()?;
         let learner = f("label_s")? + f("update_s")? + f("after_update_s")?;
-        Some(ThroughputModel { act_s: f("wait_s")? / per_actor_steps, learn_s: learner / steps, cores })
+        let (act_s, learn_s) = (f("wait_s")? / per_actor_steps, learner / steps);
+        // The split comes from the last round, the total from the phase's measured rate (which
+        // also holds the first round's start-up): scaled so that the row predicts itself.
+        let scale = match f("env_steps_per_sec") {
+            Some(sps) if sps > 0.0 => 1.0 / (sps * (act_s + learn_s)),
+            _ => 1.0,
+        };
+        Some(ThroughputModel { act_s: act_s * scale, learn_s: learn_s * scale, cores })
     }
 
     /// Env steps per second of `n` actors in `mode` (`sync` or `async`).
@@ -169,6 +176,13 @@ mod tests {
         let row = json!({ "actors": 1, "workcells_per_actor": 1, "mode": "sync", "wait_s": 1.0, "label_s": 0.1, "update_s": 0.8, "after_update_s": 0.1 });
         let m = ThroughputModel::fit(&row, 2.0).unwrap();
         assert!((m.predict(1.0, "sync") - 1024.0).abs() < 1e-9, "the fitted row is reproduced");
+        // A measured rate below the last round's (the first round's start-up) scales both
+        // shares alike: the row still predicts itself, with its split kept.
+        let mut slower = row.clone();
+        slower["env_steps_per_sec"] = json!(800.0);
+        let s = ThroughputModel::fit(&slower, 2.0).unwrap();
+        assert!((s.predict(1.0, "sync") - 800.0).abs() < 1e-9);
+        assert!((s.act_s / s.learn_s - m.act_s / m.learn_s).abs() < 1e-9);
         // Sync: two actors on two cores halve the rollout per step; more actors than cores do not.
         assert!(m.predict(2.0, "sync") > m.predict(1.0, "sync"));
         assert_eq!(m.predict(4.0, "sync"), m.predict(2.0, "sync"));
