@@ -137,7 +137,8 @@ enum Command {
         what: ExportWhat,
     },
     /// A finished run as Markdown and pictures: the results table (thesis table 4.1's shape),
-    /// why episodes failed, the learning curves; from the run's own files, nothing re-run.
+    /// why episodes failed, the learning curves, the learned rewards over the workspace and
+    /// the policy's paths against the expert's; from the run's own files, nothing re-run.
     Report {
         /// The run's folder (`runs/<run-id>`).
         run: PathBuf,

@@ -29,7 +29,8 @@ const THESIS_STAGE2: (f64, f64, f64) = (0.758, 0.753, 0.677);
 /// The training phases in pipeline order, as they tag their scalars.
 const TRAINING_PHASES: [&str; 3] = ["airl-pick", "airl-place", "stage2"];
 
-/// Writes `report.md` and `curves.png` into `out` (created if missing); returns their paths.
+/// Writes `report.md`, `curves.png` and, where the run has what they need, `rewards.png` and
+/// `trajectories.png` into `out` (created if missing); returns their paths.
 pub fn write_report(run: &Path, out: &Path) -> Result<Vec<PathBuf>> {
     let read = |rel: &str| -> Result<String> { std::fs::read_to_string(run.join(rel)).with_context(|| format!("reading {}", run.join(rel).display())) };
     let spec: Value = serde_json::from_str(&read("spec.json")?).context("spec.json is not JSON")?;

@@ -1,5 +1,6 @@
-//! What more than one pnp process needs: observation layouts, file formats, and (as they arrive)
-//! the neural nets and transports.
+//! What more than one pnp process needs: observation layouts, file formats, the run spec, the
+//! neural nets (feature `torch`) and where they run. The transports are `pnp-transport`'s
+//! (docs/decisions/020-transport-crate-and-wire-formats.md).
 
 pub mod assignment;
 pub mod atomic_file;

@@ -431,7 +431,6 @@ impl DemoNoiseSpec {
     }
 }
 
-/// Stage 1 AIRL (phases `airl-pick`, `airl-place`), under imitation's names.
 /// Behaviour cloning (the `bc` phase): the policy's mean regressed on the demonstrators'
 /// actions, pick and place datasets together; then the log-std set per action dimension.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -475,6 +474,8 @@ impl Default for Bc {
     }
 }
 
+/// Stage 1 AIRL (phases `airl-pick`, `airl-place`), under imitation's names
+/// (docs/decisions/050-run-spec-names.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Airl {
@@ -712,7 +713,8 @@ pub struct RunSpec {
     #[serde(default)]
     pub observation_scaling: bool,
     /// The action's meaning (eq. 3.4): `absolute` flange targets over the workspace (the
-    /// thesis's), or `delta`, bounded increments of the current target.
+    /// thesis's), `delta`, bounded increments of the current target, or `residual`, a
+    /// correction added to the blind expert's action.
     #[serde(default)]
     pub action_mode: ActionModeName,
     #[serde(default)]
