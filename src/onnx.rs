@@ -306,7 +306,7 @@ pub fn record_samples(policy: &Path, cell: &WorkcellConfig, steps: usize, seed: 
             };
         }
         let mean = tch::no_grad(|| net.policy.mean(&tch::Tensor::from_slice(&fed).view([1, d as i64])));
-        let a: Vec<f32> = floats(&mean)?.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+        let a = pnp_common::action::clip(&floats(&mean)?);
         all_obs.extend_from_slice(&raw);
         all_act.extend_from_slice(&a);
         let out = env.step(&a, &mut next)?;

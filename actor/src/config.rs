@@ -4,6 +4,7 @@
 //! A preset file holds only what differs from the defaults; unknown fields are refused with
 //! the path of the field in the message.
 
+pub use crate::cell::layout::LayoutConfig;
 use serde::{Deserialize, Serialize};
 
 /// Everything that defines one workcell and its task.
@@ -64,54 +65,6 @@ impl TimingConfig {
     }
     pub fn env_dt_s(&self) -> f64 {
         self.physics_steps_per_env_step as f64 / self.physics_hz
-    }
-}
-
-/// Where the stacks are (WORKCELL.md "Cell layout", facts).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct LayoutConfig {
-    pub pallet_count: u32,
-    /// Flange gripping target of pallet 0 on the pick stack (column 0, row 0, layer 0).
-    pub pick_origin_m: [f64; 3],
-    /// Flange target over the place slot of column 0, row 0, layer 0.
-    pub place_origin_m: [f64; 3],
-    /// Column pitch (x) and row pitch (y, signed: +y for pick, -y for place).
-    pub column_pitch_m: f64,
-    pub pick_row_pitch_m: f64,
-    pub place_row_pitch_m: f64,
-    /// Vertical distance between a pallet and the one nested on it (4.5 in).
-    pub nesting_pitch_m: f64,
-    /// Height of the stands' tray tops above the floor.
-    pub pick_stand_top_m: f64,
-    pub place_stand_top_m: f64,
-    /// Visiting order within a layer, as `i mod 4` (the original's 0, 2, 3, 1).
-    pub layer_order: [u32; 4],
-    /// The pass-through point between the stacks used by the expert.
-    pub pass_through_m: [f64; 3],
-    /// Height of the expert's approach over the place stack.
-    pub place_approach_z_m: f64,
-    /// Where the flange starts each episode (tool down).
-    pub home_m: [f64; 3],
-}
-
-impl Default for LayoutConfig {
-    fn default() -> Self {
-        Self {
-            pallet_count: 20,
-            pick_origin_m: [0.276225, 0.803275, 0.7343],
-            place_origin_m: [0.27623, -0.875, 0.7624],
-            column_pitch_m: 0.59055,
-            pick_row_pitch_m: 0.6223,
-            place_row_pitch_m: -0.6223,
-            nesting_pitch_m: 0.1143,
-            pick_stand_top_m: 0.53,
-            place_stand_top_m: 0.53,
-            layer_order: [0, 2, 3, 1],
-            pass_through_m: [1.0, 0.0, 2.03],
-            place_approach_z_m: 2.0,
-            home_m: [1.0, 0.0, 1.6],
-        }
     }
 }
 
@@ -629,6 +582,13 @@ impl WorkcellConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn release_is_a_short_drop() {
+        // The layout's release point over the pallet's grip height: a 28 mm drop into the nest.
+        let d = crate::cell::layout::place_drop_m(&LayoutConfig::default(), PalletConfig::default().grip_height_above_bottom_m);
+        assert!((d - 0.0281).abs() < 1e-9, "{d}");
+    }
 
     #[test]
     fn presets_parse_and_differ() {

@@ -47,7 +47,7 @@ pub fn collect(
         loop {
             expert.sync_to_state(&env);
             let label = expert.act(&env);
-            let a: Vec<f32> = policy(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            let a = pnp_common::action::clip(&policy(&obs));
             out.obs.extend_from_slice(&obs);
             out.expert_acts.extend_from_slice(&label[..ACT_DIM]);
             let step = env.step(&a, &mut next)?;

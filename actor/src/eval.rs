@@ -199,7 +199,7 @@ pub fn evaluate_policy(
         env.reset(seed.wrapping_add(e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
         env.observe(&mut obs);
         loop {
-            let a: Vec<f32> = policy(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+            let a = pnp_common::action::clip(&policy(&obs));
             let out = env.step(&a, &mut next)?;
             if out.terminated || out.truncated {
                 tally.add(&out.info);

@@ -3,19 +3,14 @@
 //! place targets, so pose noise shows up as grip misalignment. It drives the same normalised
 //! action interface as the policy, and its dwells are in simulated time.
 
+use crate::cell::layout::within_reach_z;
 use crate::task::env::{ACT_DIM, PnpEnv};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// How far below the arm's tool-down reach the expert keeps its high waypoints.
-pub(crate) const REACH_MARGIN_M: f64 = 0.05;
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExpertConfig {
-    /// Flange height of the "above the pick" waypoint (clears the full pick stack with a pallet
-    /// hanging under the gripper).
-    pub above_pick_z_m: f64,
     /// Approach offsets above the grip and the place points.
     pub pick_approach_m: f64,
     pub place_approach_m: f64,
@@ -56,7 +51,6 @@ impl ExpertConfig {
 impl Default for ExpertConfig {
     fn default() -> Self {
         Self {
-            above_pick_z_m: 1.75,
             pick_approach_m: 0.112,
             place_approach_m: 0.11,
             grip_tolerance_m: 0.002,
@@ -132,7 +126,8 @@ pub struct ViaOffsets {
 
 impl Expert {
     pub fn new(cfg: ExpertConfig) -> Self {
-        Self { above_pick_z_m: cfg.above_pick_z_m, approach_place_z_m: 2.0, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2], via_offsets: ViaOffsets::default(), reach_shift: Vector3::zeros() }
+        let layout = crate::cell::layout::LayoutConfig::default();
+        Self { above_pick_z_m: layout.above_pick_z_m, approach_place_z_m: layout.place_approach_z_m, cfg, state: Waypoint::AbovePick, entered_s: 0.0, attempts: 0, extra_close_dwell_s: 0.0, held_offset: [0.0; 2], via_offsets: ViaOffsets::default(), reach_shift: Vector3::zeros() }
     }
 
     /// Starts an episode: from home, or (holding) from above the pick.
@@ -143,13 +138,10 @@ impl Expert {
         self.held_offset = [0.0; 2];
         self.reach_shift = Vector3::zeros();
         let (pick, place) = env.targets();
-        let arm = env.cell().arm();
-        let reach = |p: Vector3<f64>, z: f64| match arm.max_tool_down_height_m(p.x, p.y, 0.0, p.z) {
-            Some(top) => z.min(top - REACH_MARGIN_M),
-            None => z,
-        };
-        self.above_pick_z_m = reach(pick, self.cfg.above_pick_z_m);
-        self.approach_place_z_m = reach(place, env.config().layout.place_approach_z_m);
+        let (arm, layout) = (env.cell().arm(), &env.config().layout);
+        let reach = |p: Vector3<f64>, z: f64| within_reach_z(arm, p.x, p.y, p.z, z);
+        self.above_pick_z_m = reach(pick, layout.above_pick_z_m);
+        self.approach_place_z_m = reach(place, layout.place_approach_z_m);
     }
 
     pub fn state(&self) -> Waypoint {

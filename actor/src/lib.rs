@@ -23,7 +23,7 @@ pub enum CellError {
     #[error(transparent)]
     Config(#[from] config::ConfigError),
     #[error(transparent)]
-    Robot(#[from] robot::SpecError),
+    Robot(#[from] robot::ArmError),
     #[error("unreachable pose: {0}")]
     Unreachable(String),
     #[error("bad reset: {0}")]

@@ -39,7 +39,7 @@ pub fn trace_episode(mut cfg: WorkcellConfig, seed: u64, who: &str, mut act: imp
     let mut events = Vec::new();
     let mut last = *env.info();
     loop {
-        let a: Vec<f32> = act(&env, &obs, first).iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+        let a = pnp_common::action::clip(&act(&env, &obs, first));
         first = false;
         let out = env.step(&a, &mut obs)?;
         let i = out.info;

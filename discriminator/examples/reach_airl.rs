@@ -4,7 +4,7 @@ use pnp_discriminator::demos::{reach_airl_config, reach_expert_demos};
 use pnp_discriminator::eval::pearson;
 use pnp_discriminator::rounds::train_airl;
 use pnp_discriminator::Airl;
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use pnp_learner::rollout::{evaluate, Collector};
 use pnp_learner::tasks::reach::{ppo_config, Reach, ReachConfig};
 use pnp_learner::Ppo;

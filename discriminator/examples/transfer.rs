@@ -49,7 +49,7 @@ fn main() -> anyhow::Result<()> {
     let on_g = run(true)?;
     let expert_in = |cfg: &ReachConfig| {
         let mut env = Reach::new(cfg.clone());
-        let mut rng = pnp_learner::rng::LearnerRng::seed_from_u64(999);
+        let mut rng = pnp_common::rng::LearnerRng::seed_from_u64(999);
         let (mut ret, mut succ) = (0.0, 0);
         for _ in 0..200 {
             use pnp_learner::env::Env;

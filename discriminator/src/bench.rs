@@ -10,7 +10,7 @@ use crate::trainer::{Airl, AirlConfig};
 use crate::transitions::Transitions;
 use pnp_common::nets::RewardNetArch;
 use pnp_learner::bench::{bench_config, reference_figures, BenchOpts};
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use pnp_learner::Ppo;
 
 fn random_transitions(n: usize, od: usize, ad: usize, rng: &mut LearnerRng) -> Transitions {

@@ -16,7 +16,7 @@ use crate::trainer::{Airl, AirlConfig};
 use crate::transitions::{ReplayBuffer, Transitions};
 use pnp_common::nets::checkpoint::{copy_into_var_store, decode_tensors, encode_tensors};
 use pnp_common::ObsLayout;
-use pnp_learner::rng::{LearnerRng, RngState};
+use pnp_common::rng::{LearnerRng, RngState};
 
 pub const AIRL_CHECKPOINT_VERSION: u32 = 1;
 

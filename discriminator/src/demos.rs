@@ -2,7 +2,7 @@
 
 use crate::transitions::Transitions;
 use pnp_learner::env::Env;
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use pnp_learner::tasks::reach::Reach;
 
 /// `episodes` episodes of [`Reach::expert_action`], as transitions (`done` only on real

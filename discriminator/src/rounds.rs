@@ -9,7 +9,8 @@ use crate::airl::DiscStats;
 use crate::trainer::Airl;
 use crate::transitions::Transitions;
 use pnp_learner::buffer::RolloutBuffer;
-use pnp_learner::env::{clip_action, Env};
+use pnp_common::action::clip;
+use pnp_learner::env::Env;
 use pnp_learner::rollout::Collector;
 use pnp_learner::{Ppo, UpdateStats};
 
@@ -33,7 +34,7 @@ pub fn rollout_transitions(buf: &RolloutBuffer) -> Transitions {
     let mut t = Transitions::new(buf.obs_dim, buf.act_dim);
     let (o, a) = (buf.obs_dim, buf.act_dim);
     for i in 0..buf.len() {
-        t.push(&buf.obs[i * o..(i + 1) * o], &clip_action(&buf.actions[i * a..(i + 1) * a]), &buf.next_obs[i * o..(i + 1) * o], buf.terminated[i]);
+        t.push(&buf.obs[i * o..(i + 1) * o], &clip(&buf.actions[i * a..(i + 1) * a]), &buf.next_obs[i * o..(i + 1) * o], buf.terminated[i]);
     }
     t
 }

@@ -12,8 +12,8 @@ use tch::{nn, Device, Tensor};
 use crate::airl::{compute_train_stats, disc_loss, generator_reward, logits_expert_is_high, DiscStats, GeneratorReward};
 use crate::transitions::{ReplayBuffer, Transitions};
 use pnp_common::nets::{InitRng, RewardNet, RewardNetArch};
-use pnp_learner::optim::Adam;
-use pnp_learner::rng::LearnerRng;
+use pnp_common::optim::Adam;
+use pnp_common::rng::LearnerRng;
 
 /// AIRL settings under imitation's names (thesis 4.1.1 values in the doc of each).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

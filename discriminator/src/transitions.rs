@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use rand::Rng;
 
 /// `n` transitions. shapes: `obs, next_obs [n, obs_dim]`, `acts [n, act_dim]`, `dones [n]`.

@@ -8,7 +8,7 @@ use pnp_discriminator::rounds::{train_airl, RoundLog};
 use pnp_discriminator::trainer::relabel_by_phase;
 use pnp_discriminator::{Airl, AirlConfig, Transitions};
 use pnp_learner::env::Env;
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use pnp_learner::rollout::{evaluate, Collector};
 use pnp_learner::tasks::reach::{ppo_config, Reach, ReachConfig};
 use pnp_learner::{Ppo, PpoConfig};

@@ -11,9 +11,9 @@ use pnp_common::nets::{decode_net, encode_net, Activation, ActorCriticArch, Gaus
 use pnp_common::runspec;
 use pnp_common::{DemoPhase, ObsLayout};
 use pnp_discriminator::service::state::{airl_config_from_spec, disc_stats_map};
-use pnp_discriminator::service::{AirlPhaseKind, DiscClient, DiscClientError, DiscServer, DiscServerOptions};
+use pnp_discriminator::service::{DiscClient, DiscClientError, DiscServer, DiscServerOptions};
 use pnp_discriminator::{Airl, Transitions};
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use pnp_proto::chunk::{column_offsets, reseal};
 use pnp_proto::v1::discriminator_service_client::DiscriminatorServiceClient;
 use pnp_proto::v1::{self as pb};
@@ -169,11 +169,16 @@ fn client(s: &DiscServer, token: Option<&str>) -> DiscClient {
 }
 
 fn open(c: &mut DiscClient, run: &str) -> pnp_discriminator::service::OpenPhaseInfo {
-    c.open_phase(run, AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap()
+    c.open_phase(run, DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap()
 }
 
 fn code_of(e: &anyhow::Error) -> tonic::Code {
     e.downcast_ref::<DiscClientError>().unwrap_or_else(|| panic!("not a service error: {e:#}")).code
+}
+
+/// Whether the refusal says "open the phase again" (by its marker, not its text).
+fn phase_not_open(e: &anyhow::Error) -> bool {
+    e.downcast_ref::<DiscClientError>().unwrap_or_else(|| panic!("not a service error: {e:#}")).phase_not_open
 }
 
 fn bits(v: &[f32]) -> Vec<u32> {
@@ -206,12 +211,12 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
     let info = open(&mut c, RUN);
     assert_eq!((info.resumed, info.reward_net_version, info.replay_size, info.expert_transitions), (false, 0, 0, 64));
     assert_eq!(open(&mut c, RUN), info, "a reopen is a no-op");
-    assert!(c.reward_net(RUN, AirlPhaseKind::Pick).unwrap().is_none(), "no reward net before the first training");
+    assert!(c.reward_net(RUN, DemoPhase::Pick).unwrap().is_none(), "no reward net before the first training");
 
     let p = policy(3, 1);
     let chunks: Vec<RolloutChunk> = (0..3).map(|i| chunk(&p, i)).collect();
     let encoded: Vec<Vec<u8>> = chunks.iter().map(|c| c.encode().unwrap()).collect();
-    let pushed = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &encoded, 0).unwrap();
+    let pushed = c.push_samples(RUN, DemoPhase::Pick, &p.blob, &encoded, 0).unwrap();
     assert_eq!((pushed.chunks_accepted, pushed.transitions_accepted, pushed.refused, pushed.replay_size, pushed.reward_net_version), (3, 3 * T as u64, 0, 60, 0), "72 pushed into a replay of capacity 60");
     assert_eq!(pushed.rewards.len(), 3 * T);
 
@@ -227,7 +232,7 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
 
     // The generator after its update: another policy for the discriminator's log pi.
     let p2 = policy(4, 2);
-    let trained = c.train(RUN, AirlPhaseKind::Pick, &p2.blob, 0).unwrap();
+    let trained = c.train(RUN, DemoPhase::Pick, &p2.blob, 0).unwrap();
     assert_eq!((trained.version, trained.replay_size), (1, 60));
     let lp2 = |o: &[f32], a: &[f32]| p2.log_prob(o, a);
     let mut stats = Default::default();
@@ -242,7 +247,7 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
     assert!(trained.stats["disc_loss"].is_finite());
 
     // The reward net: a REWARD_PICK blob of version 1 holding the in-process net's tensors.
-    let (version, blob) = c.reward_net(RUN, AirlPhaseKind::Pick).unwrap().unwrap();
+    let (version, blob) = c.reward_net(RUN, DemoPhase::Pick).unwrap().unwrap();
     assert_eq!(version, 1);
     let view = WeightBlobView::decode(&blob, &WeightExpect::new(NetKind::RewardPick, layout_hash())).unwrap();
     assert_eq!(view.version, 1);
@@ -267,7 +272,7 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
     }
 
     // ScoreTransitions: f is the generator reward (GeneratorReward::F) under the trained net.
-    let (versions, scores) = c.score(RUN, AirlPhaseKind::Pick, &encoded[0]).unwrap();
+    let (versions, scores) = c.score(RUN, DemoPhase::Pick, &encoded[0]).unwrap();
     assert_eq!((versions.reward_net_version, versions.policy_version, versions.layout_hash.as_str()), (1, 1, layout().hash().as_str()));
     let t0 = expected_transitions(&chunks[0]);
     assert_eq!(bits(&scores.f), bits(&airl.generator_rewards("pick", &t0, &lp).unwrap()));
@@ -283,10 +288,10 @@ fn push_train_and_fetch_match_the_in_process_trainer() {
     let mut stream = rt.block_on(raw_client.watch_reward_net(req)).unwrap().into_inner();
     let first = rt.block_on(async { tokio::time::timeout(Duration::from_secs(10), stream.message()).await }).unwrap().unwrap().unwrap();
     assert_eq!((first.version, first.kind), (1, pb::NetKind::RewardPick as i32));
-    assert_eq!(c.train(RUN, AirlPhaseKind::Pick, &p2.blob, 0).unwrap().version, 2);
+    assert_eq!(c.train(RUN, DemoPhase::Pick, &p2.blob, 0).unwrap().version, 2);
     let second = rt.block_on(async { tokio::time::timeout(Duration::from_secs(10), stream.message()).await }).unwrap().unwrap().unwrap();
     assert_eq!(second.version, 2);
-    assert_eq!(c.reward_net(RUN, AirlPhaseKind::Pick).unwrap().unwrap().0, 2);
+    assert_eq!(c.reward_net(RUN, DemoPhase::Pick).unwrap().unwrap().0, 2);
 
     let phase_dir = dir.path().join(RUN).join("pick");
     assert_eq!(ckpt_names(&phase_dir), ["airl-000001.ckpt", "airl-000002.ckpt"]);
@@ -305,9 +310,9 @@ fn two_rounds(c: &mut DiscClient, run: &str) -> Vec<BTreeMap<String, f64>> {
     for round in 0..2u64 {
         let p = policy(10 + round, round + 1);
         let chunks: Vec<Vec<u8>> = (0..2).map(|i| chunk(&p, 10 * round + i).encode().unwrap()).collect();
-        let pushed = c.push_samples(run, AirlPhaseKind::Pick, &p.blob, &chunks, 0).unwrap();
+        let pushed = c.push_samples(run, DemoPhase::Pick, &p.blob, &chunks, 0).unwrap();
         assert_eq!(pushed.refused, 0);
-        let trained = c.train(run, AirlPhaseKind::Pick, &policy(20 + round, round + 1).blob, 0).unwrap();
+        let trained = c.train(run, DemoPhase::Pick, &policy(20 + round, round + 1).blob, 0).unwrap();
         assert_eq!(trained.version, round + 1);
         stats.push(trained.stats);
     }
@@ -315,7 +320,7 @@ fn two_rounds(c: &mut DiscClient, run: &str) -> Vec<BTreeMap<String, f64>> {
 }
 
 fn third_train(c: &mut DiscClient, run: &str) -> (u64, BTreeMap<String, f64>) {
-    let t = c.train(run, AirlPhaseKind::Pick, &policy(30, 3).blob, 0).unwrap();
+    let t = c.train(run, DemoPhase::Pick, &policy(30, 3).blob, 0).unwrap();
     (t.version, t.stats)
 }
 
@@ -349,13 +354,13 @@ fn a_retried_round_is_done_once() {
     for round in 0..2u64 {
         let p = policy(10 + round, round + 1);
         let chunks: Vec<Vec<u8>> = (0..2).map(|i| chunk(&p, 10 * round + i).encode().unwrap()).collect();
-        let pushed = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &chunks, 100 + round).unwrap();
-        let again = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &chunks, 100 + round).unwrap();
+        let pushed = c.push_samples(RUN, DemoPhase::Pick, &p.blob, &chunks, 100 + round).unwrap();
+        let again = c.push_samples(RUN, DemoPhase::Pick, &p.blob, &chunks, 100 + round).unwrap();
         assert_eq!(again.replay_size, pushed.replay_size, "a repeated push adds nothing");
         assert_eq!(bits(&again.rewards), bits(&pushed.rewards));
         let next = policy(20 + round, round + 1);
-        let trained = c.train(RUN, AirlPhaseKind::Pick, &next.blob, 200 + round).unwrap();
-        let again = c.train(RUN, AirlPhaseKind::Pick, &next.blob, 200 + round).unwrap();
+        let trained = c.train(RUN, DemoPhase::Pick, &next.blob, 200 + round).unwrap();
+        let again = c.train(RUN, DemoPhase::Pick, &next.blob, 200 + round).unwrap();
         assert_eq!((trained.version, again.version), (round + 1, round + 1), "a repeated training trains nothing");
         same_stats(&trained.stats, &again.stats);
         same_stats(&trained.stats, &rounds[round as usize]);
@@ -368,10 +373,10 @@ fn a_retried_round_is_done_once() {
     let server = start(dir.path(), None);
     let mut c = client(&server, None);
     open(&mut c, RUN);
-    let again = c.train(RUN, AirlPhaseKind::Pick, &policy(21, 2).blob, 201).unwrap();
+    let again = c.train(RUN, DemoPhase::Pick, &policy(21, 2).blob, 201).unwrap();
     assert_eq!(again.version, 2, "the checkpoint holds round 201: nothing trained");
     assert!(again.stats.is_empty(), "the stats of a training before the restart are not kept");
-    let t = c.train(RUN, AirlPhaseKind::Pick, &policy(30, 3).blob, 202).unwrap();
+    let t = c.train(RUN, DemoPhase::Pick, &policy(30, 3).blob, 202).unwrap();
     assert_eq!(t.version, 3);
     same_stats(&t.stats, &stats3);
     drop(c);
@@ -407,10 +412,10 @@ fn restart_resumes_exactly_and_survives_a_damaged_checkpoint() {
 
     let server = start(dir_b.path(), None);
     let mut c = client(&server, None);
-    assert!(c.train(RUN, AirlPhaseKind::Pick, &policy(30, 3).blob, 0).is_err(), "a phase must be opened after a restart");
+    assert!(c.train(RUN, DemoPhase::Pick, &policy(30, 3).blob, 0).is_err(), "a phase must be opened after a restart");
     let info = open(&mut c, RUN);
     assert_eq!((info.resumed, info.reward_net_version, info.replay_size), (true, 2, 60), "the replay buffer (capacity 60) of the last training");
-    assert_eq!(c.reward_net(RUN, AirlPhaseKind::Pick).unwrap().unwrap().0, 2, "the resumed reward net is published");
+    assert_eq!(c.reward_net(RUN, DemoPhase::Pick).unwrap().unwrap().0, 2, "the resumed reward net is published");
     let (v, stats) = third_train(&mut c, RUN);
     assert_eq!(v, 3);
     same_stats(&stats3, &stats);
@@ -446,8 +451,8 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     open(&mut c, RUN);
     let p = policy(3, 1);
     let good: Vec<Vec<u8>> = (0..2).map(|i| chunk(&p, i).encode().unwrap()).collect();
-    c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &good, 0).unwrap();
-    c.train(RUN, AirlPhaseKind::Pick, &p.blob, 0).unwrap();
+    c.push_samples(RUN, DemoPhase::Pick, &p.blob, &good, 0).unwrap();
+    c.train(RUN, DemoPhase::Pick, &p.blob, 0).unwrap();
     let phase_dir = dir.path().join(RUN).join("pick");
     let before = phase_files(&phase_dir);
     assert_eq!(before.keys().collect::<Vec<_>>(), ["airl-000001.ckpt", "demos.safetensors"]);
@@ -455,7 +460,7 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     // Wrong token, no token.
     for t in [Some("guess"), None] {
         let mut bad = client(&server, t);
-        let e = bad.open_phase(RUN, AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap_err();
+        let e = bad.open_phase(RUN, DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::Unauthenticated, "{e:#}");
         assert!(e.to_string().contains("token"), "{e:#}");
     }
@@ -491,53 +496,57 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     // Wrong layout hash: on the open phase and on a new one; both hashes named.
     let other = LayoutHash(0x0123_4567_89ab_cdef);
     for run in [RUN, "000002-other"] {
-        let e = c.open_phase(run, AirlPhaseKind::Pick, other, &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap_err();
+        let e = c.open_phase(run, DemoPhase::Pick, other, &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
         let m = e.to_string();
         assert!(m.contains(&other.to_string()) && m.contains(&layout().hash()), "{m}");
     }
     // Other AIRL settings than the open phase's.
-    let e = c.open_phase(RUN, AirlPhaseKind::Pick, layout_hash(), &runspec::Airl { disc_learning_rate: 1e-2, ..spec() }, GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap_err();
+    let e = c.open_phase(RUN, DemoPhase::Pick, layout_hash(), &runspec::Airl { disc_learning_rate: 1e-2, ..spec() }, GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
 
     // A truncated demonstrations file; demonstrations of the other phase.
     let demos = demos_file(DemoPhase::Pick);
-    let e = c.open_phase("000003-trunc", AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos[..demos.len() / 2]).unwrap_err();
+    let e = c.open_phase("000003-trunc", DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos[..demos.len() / 2]).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::InvalidArgument, "{e:#}");
     assert!(e.to_string().contains("truncated"), "{e:#}");
-    let e = c.open_phase("000003-trunc", AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Place)).unwrap_err();
+    let e = c.open_phase("000003-trunc", DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Place)).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::InvalidArgument, "{e:#}");
     assert!(e.to_string().contains("`place`"), "{e:#}");
     // A run id that is no folder name.
-    let e = c.open_phase("../escape", AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos).unwrap_err();
+    let e = c.open_phase("../escape", DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::InvalidArgument, "{e:#}");
 
     // Unknown run, phase not open.
-    for (run, phase) in [("000009-nobody", AirlPhaseKind::Pick), (RUN, AirlPhaseKind::Place)] {
+    for (run, phase) in [("000009-nobody", DemoPhase::Pick), (RUN, DemoPhase::Place)] {
         let e = c.train(run, phase, &p.blob, 0).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
         assert!(e.to_string().contains("not open"), "{e:#}");
+        assert!(phase_not_open(&e), "{e:#}");
         let e = c.push_samples(run, phase, &p.blob, &good, 0).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
+        assert!(phase_not_open(&e), "{e:#}");
         let e = c.reward_net(run, phase).unwrap_err();
         assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
+        assert!(phase_not_open(&e), "{e:#}");
     }
     // Too few generator samples to train; no reward net yet.
     let run_d = "000004-fresh";
     open(&mut c, run_d);
-    let e = c.train(run_d, AirlPhaseKind::Pick, &p.blob, 0).unwrap_err();
+    let e = c.train(run_d, DemoPhase::Pick, &p.blob, 0).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
     assert!(e.to_string().contains("fewer than"), "{e:#}");
-    assert!(c.reward_net(run_d, AirlPhaseKind::Pick).unwrap().is_none());
+    assert!(!phase_not_open(&e), "the same code, another refusal: {e:#}");
+    assert!(c.reward_net(run_d, DemoPhase::Pick).unwrap().is_none());
 
     // A policy blob for another layout.
     let wrong_policy = {
         let v = WeightBlobView::decode(&p.blob, &WeightExpect::new(NetKind::Policy, layout_hash())).unwrap();
         weights::encode(NetKind::Policy, other, 1, v.payload).unwrap()
     };
-    let e = c.push_samples(RUN, AirlPhaseKind::Pick, &wrong_policy, &good, 0).unwrap_err();
+    let e = c.push_samples(RUN, DemoPhase::Pick, &wrong_policy, &good, 0).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::FailedPrecondition, "{e:#}");
-    let e = c.train(RUN, AirlPhaseKind::Pick, &b"not a blob"[..], 0).unwrap_err();
+    let e = c.train(RUN, DemoPhase::Pick, &b"not a blob"[..], 0).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::InvalidArgument, "{e:#}");
 
     // NaN chunks: one with its checksum left alone (refused by the checksum), one resealed
@@ -548,15 +557,15 @@ fn bad_input_is_refused_and_leaves_the_checkpoint_alone() {
     let mut nan_sealed = nan.clone();
     reseal(&mut nan_sealed);
     assert!(RolloutChunk::decode(&nan_sealed, &ChunkExpect::new(layout_hash(), OBS as u16, ACT as u16)).is_err());
-    let replay_before = c.open_phase(RUN, AirlPhaseKind::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos).unwrap().replay_size;
-    let r = c.push_samples(RUN, AirlPhaseKind::Pick, &p.blob, &[good[0].clone(), nan, nan_sealed, good[1].clone()], 0).unwrap();
+    let replay_before = c.open_phase(RUN, DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos).unwrap().replay_size;
+    let r = c.push_samples(RUN, DemoPhase::Pick, &p.blob, &[good[0].clone(), nan, nan_sealed, good[1].clone()], 0).unwrap();
     assert_eq!((r.chunks_accepted, r.refused, r.rewards.len()), (2, 2, 2 * T));
     assert!(r.first_error.contains("message 1") && r.first_error.contains("checksum"), "{}", r.first_error);
     assert_eq!(r.replay_size, (replay_before + 2 * T as u64).min(60));
     let st = server.stats();
     assert_eq!(st.chunks_refused, BTreeMap::from([("checksum".to_string(), 1), ("non_finite".to_string(), 1)]));
     // ScoreTransitions refuses a bad chunk too.
-    let e = c.score(RUN, AirlPhaseKind::Pick, &good[0][..100]).unwrap_err();
+    let e = c.score(RUN, DemoPhase::Pick, &good[0][..100]).unwrap_err();
     assert_eq!(code_of(&e), tonic::Code::InvalidArgument, "{e:#}");
 
     assert_eq!(phase_files(&phase_dir), before, "the checkpoint and demos on disk are untouched");

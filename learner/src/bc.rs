@@ -11,7 +11,7 @@
 use pnp_common::dataset::{DemoDataset, DemoPhase};
 use tch::{Kind, Tensor};
 
-use crate::optim::Adam;
+use pnp_common::optim::Adam;
 use crate::Ppo;
 
 /// What one cloning run does (the run spec's `[bc]` section).
@@ -110,7 +110,7 @@ pub fn clone_policy(ppo: &mut Ppo, data: &BcData, cfg: &BcConfig, seed: u64) -> 
     let obs = Tensor::from_slice(&data.obs).view([n as i64, data.obs_dim as i64]).to_device(dev);
     // The env clips actions to [-1, 1]; the target is what the cell received.
     let acts = Tensor::from_slice(&data.acts).view([n as i64, data.act_dim as i64]).clamp(-1.0, 1.0).to_device(dev);
-    let mut rng = crate::rng::LearnerRng::seed_from_u64(seed ^ 0xBC0B_C0BC);
+    let mut rng = pnp_common::rng::LearnerRng::seed_from_u64(seed ^ 0xBC0B_C0BC);
     let perm = rng.permutation(n);
     let n_val = ((n as f64) * cfg.validation_fraction).round() as usize;
     let (val_idx, train_idx) = perm.split_at(n_val.min(n.saturating_sub(1)));

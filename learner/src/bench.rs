@@ -11,7 +11,7 @@ use serde_json::json;
 use crate::buffer::RolloutBuffer;
 use crate::config::PpoConfig;
 use crate::ppo::Ppo;
-use crate::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 
 /// What to measure.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

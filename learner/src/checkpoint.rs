@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::PpoConfig;
 use crate::normalize::{ObsNormalizer, RewardNormalizer};
 use crate::ppo::{Counters, Ppo};
-use crate::rng::{LearnerRng, RngState};
+use pnp_common::rng::{LearnerRng, RngState};
 use pnp_common::nets::checkpoint::{copy_into_var_store, decode_tensors, encode_tensors};
 use pnp_common::nets::ActorCriticArch;
 use pnp_common::ObsLayout;

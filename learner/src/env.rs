@@ -1,7 +1,7 @@
 //! The environment interface the learner's own tasks implement (the workcell lives in the actor
 //! crate and reaches the learner as rollouts, not through this trait).
 
-use crate::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 
 /// One step's outcome. `terminated`: a real end (no bootstrap); `truncated`: a time limit or other
 /// cut (bootstrap from the value of `obs`, which is then the final observation).
@@ -21,12 +21,8 @@ pub trait Env {
     fn act_dim(&self) -> usize;
     /// Starts an episode; returns the first observation.
     fn reset(&mut self, rng: &mut LearnerRng) -> Vec<f32>;
-    /// Applies `action` (already clipped to [-1, 1] per dimension by the caller).
+    /// Applies `action` (already clipped to [-1, 1] per dimension by the caller,
+    /// `pnp_common::action::clip`).
     fn step(&mut self, action: &[f32]) -> StepOutcome;
 }
 
-/// Clips each entry to [-1, 1]: the policy's Gaussian is unbounded, the action space is not
-/// (thesis eq. 3.5). The unclipped action is what the rollout stores, as Stable-Baselines3 does.
-pub fn clip_action(a: &[f32]) -> Vec<f32> {
-    a.iter().map(|x| x.clamp(-1.0, 1.0)).collect()
-}

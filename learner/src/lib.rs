@@ -13,16 +13,13 @@ pub mod config;
 pub mod env;
 pub mod gae;
 pub mod normalize;
-pub mod optim;
 pub mod parity;
 pub mod ppo;
 pub mod registry;
-pub mod rng;
 pub mod rollout;
 pub mod schedule;
 pub mod tasks;
 pub mod train;
-
 
 pub use buffer::RolloutBuffer;
 pub use config::{NetConfig, PpoConfig};

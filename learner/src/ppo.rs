@@ -11,8 +11,8 @@ use crate::buffer::{explained_variance, RolloutBuffer};
 use crate::config::PpoConfig;
 use crate::gae::compute_gae;
 use crate::normalize::{ObsNormalizer, RewardNormalizer};
-use crate::optim::Adam;
-use crate::rng::LearnerRng;
+use pnp_common::optim::Adam;
+use pnp_common::rng::LearnerRng;
 use pnp_common::nets::{ActorCriticArch, GaussianPolicy, InitRng, ValueNet};
 
 /// One minibatch as tensors. shapes: `obs [B, obs_dim]`, `actions [B, act_dim]`, the rest `[B]`.

@@ -4,9 +4,10 @@
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::RolloutBuffer;
-use crate::env::{clip_action, Env};
+use crate::env::Env;
+use pnp_common::action::clip;
 use crate::ppo::Ppo;
-use crate::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 
 /// A finished episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,7 +65,7 @@ impl<E: Env + Clone> Collector<E> {
             let mut truncated = vec![false; n_envs];
             let mut reset_obs = self.obs.clone();
             for (i, env) in self.envs.iter_mut().enumerate() {
-                let a = clip_action(&actions[i * ppo.act_dim()..(i + 1) * ppo.act_dim()]);
+                let a = clip(&actions[i * ppo.act_dim()..(i + 1) * ppo.act_dim()]);
                 let out = env.step(&a);
                 self.returns[i] += out.reward as f64;
                 self.lengths[i] += 1;
@@ -116,7 +117,7 @@ pub fn evaluate<E: Env>(ppo: &Ppo, env: &mut E, episodes: usize, seed: u64) -> E
             if let Some(n) = &ppo.obs_norm {
                 n.normalize(&mut o);
             }
-            let a = clip_action(&ppo.act_deterministic(&o));
+            let a = clip(&ppo.act_deterministic(&o));
             let out = env.step(&a);
             total += out.reward as f64;
             obs = out.obs;

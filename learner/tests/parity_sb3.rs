@@ -163,7 +163,7 @@ fn run_case_with(name: &str, cfg: PpoConfig) {
     report.check("loss", &terms.loss, &sb3["loss"], TOL);
     ppo.optimizer.zero_grad();
     terms.loss.backward();
-    pnp_learner::optim::clip_grad_norm(ppo.optimizer.params(), cfg.max_grad_norm);
+    pnp_common::optim::clip_grad_norm(ppo.optimizer.params(), cfg.max_grad_norm);
     for (k, v) in ppo.vs.variables() {
         report.check(&format!("grad {k}"), &v.grad(), &sb3[&format!("grad/{k}")], TOL);
     }

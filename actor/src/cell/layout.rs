@@ -1,8 +1,64 @@
 //! The cell's slots: where each pallet sits on the pick and place stacks, and the order in which
 //! the original visited them (WORKCELL.md "Cell layout").
 
-use crate::config::{LayoutConfig, PalletConfig};
+use crate::robot::Arm;
 use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Where the stacks are (WORKCELL.md "Cell layout", facts).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LayoutConfig {
+    pub pallet_count: u32,
+    /// Flange gripping target of pallet 0 on the pick stack (column 0, row 0, layer 0).
+    pub pick_origin_m: [f64; 3],
+    /// Flange target over the place slot of column 0, row 0, layer 0.
+    pub place_origin_m: [f64; 3],
+    /// Column pitch (x) and row pitch (y, signed: +y for pick, -y for place).
+    pub column_pitch_m: f64,
+    pub pick_row_pitch_m: f64,
+    pub place_row_pitch_m: f64,
+    /// Vertical distance between a pallet and the one nested on it (4.5 in).
+    pub nesting_pitch_m: f64,
+    /// Height of the stands' tray tops above the floor.
+    pub pick_stand_top_m: f64,
+    pub place_stand_top_m: f64,
+    /// Visiting order within a layer, as `i mod 4` (the original's 0, 2, 3, 1).
+    pub layer_order: [u32; 4],
+    /// The pass-through point between the stacks used by the expert.
+    pub pass_through_m: [f64; 3],
+    /// Flange height over the pick stack that a held pallet is lifted to: the expert's "above
+    /// the pick" waypoint and where place-phase episodes start (clears the full pick stack with a
+    /// pallet hanging under the gripper). Lowered where the arm cannot reach it
+    /// ([`within_reach_z`]).
+    pub above_pick_z_m: f64,
+    /// Height of the expert's approach over the place stack (lowered the same way).
+    pub place_approach_z_m: f64,
+    /// Where the flange starts each episode (tool down).
+    pub home_m: [f64; 3],
+}
+
+impl Default for LayoutConfig {
+    fn default() -> Self {
+        Self {
+            pallet_count: 20,
+            pick_origin_m: [0.276225, 0.803275, 0.7343],
+            place_origin_m: [0.27623, -0.875, 0.7624],
+            column_pitch_m: 0.59055,
+            pick_row_pitch_m: 0.6223,
+            place_row_pitch_m: -0.6223,
+            nesting_pitch_m: 0.1143,
+            pick_stand_top_m: 0.53,
+            place_stand_top_m: 0.53,
+            layer_order: [0, 2, 3, 1],
+            pass_through_m: [1.0, 0.0, 2.03],
+            above_pick_z_m: 1.75,
+            place_approach_z_m: 2.0,
+            home_m: [1.0, 0.0, 1.6],
+        }
+    }
+}
+
 
 /// Layer, column and row of pallet `i` (layer 0 at the bottom).
 pub fn slot_indices(i: u32) -> (u32, u32, u32) {
@@ -55,8 +111,21 @@ pub fn place_seat(layout: &LayoutConfig, i: u32) -> Vector3<f64> {
 
 /// Height of the release point above the seat: the pallet is let go this high and drops into
 /// the nest (28 mm with the facts of the layout).
-pub fn place_drop_m(layout: &LayoutConfig, pallet: &PalletConfig) -> f64 {
-    place_target(layout, 0).z - place_seat(layout, 0).z - pallet.grip_height_above_bottom_m
+pub fn place_drop_m(layout: &LayoutConfig, grip_height_above_bottom_m: f64) -> f64 {
+    place_target(layout, 0).z - place_seat(layout, 0).z - grip_height_above_bottom_m
+}
+
+/// How far below the arm's tool-down reach the high waypoints stay.
+pub const REACH_MARGIN_M: f64 = 0.05;
+
+/// Flange height `z` over (x, y), lowered to [`REACH_MARGIN_M`] under the arm's tool-down reach
+/// there where that is lower (over the far corner column a raised flange is out of reach).
+/// `floor_z_m` is where the reach search starts, the target's own height.
+pub fn within_reach_z(arm: &Arm, x_m: f64, y_m: f64, floor_z_m: f64, z: f64) -> f64 {
+    match arm.max_tool_down_height_m(x_m, y_m, 0.0, floor_z_m) {
+        Some(top) => z.min(top - REACH_MARGIN_M),
+        None => z,
+    }
 }
 
 /// The visiting order: top layer first, within a layer `i mod 4` in `layer_order`.
@@ -106,11 +175,5 @@ mod tests {
         let placed = pallets_already_placed(&l, 12);
         assert_eq!(placed.iter().filter(|&&p| p).count(), 4);
         assert!(placed[16] && placed[17] && !placed[12] && !placed[0]);
-    }
-
-    #[test]
-    fn release_is_a_short_drop() {
-        let d = place_drop_m(&LayoutConfig::default(), &PalletConfig::default());
-        assert!((d - 0.0281).abs() < 1e-9, "{d}");
     }
 }

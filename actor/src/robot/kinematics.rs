@@ -229,12 +229,21 @@ fn point(p: &[f64; 3]) -> Point3<f64> {
     Point3::new(p[0], p[1], p[2])
 }
 
+/// A spec that does not make an arm: its numbers are wrong, or its home pose is out of reach.
+#[derive(Debug, thiserror::Error)]
+pub enum ArmError {
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    #[error("robot spec: home pose is not reachable tool-down from `home.seed_rad`: {0}")]
+    HomeUnreachable(#[source] IkError),
+}
+
 impl Arm {
     /// Validate `spec` and build the arm (solves the home configuration).
-    pub fn new(spec: RobotSpec) -> Result<Arm, SpecError> {
+    pub fn new(spec: RobotSpec) -> Result<Arm, ArmError> {
         spec.validate()?;
         let mut arm = Arm::build(spec);
-        arm.home_q = arm.solve_home_q().map_err(SpecError::HomeUnreachable)?.q;
+        arm.home_q = arm.solve_home_q().map_err(ArmError::HomeUnreachable)?.q;
         Ok(arm)
     }
 
@@ -244,10 +253,6 @@ impl Arm {
     }
 
     /// Used by `RobotSpec::validate`: solve home for an otherwise validated spec.
-    pub(crate) fn solve_home(spec: &RobotSpec) -> Result<IkSolution, IkError> {
-        Arm::build(spec.clone()).solve_home_q()
-    }
-
     fn solve_home_q(&self) -> Result<IkSolution, IkError> {
         let h = &self.spec.home;
         let target = tool_down_pose(Vector3::from(h.position_m), h.phi_rad);
@@ -735,6 +740,15 @@ pub(crate) mod tests {
 
     // Sums of the joint origins in WORKCELL.md's table, relative to J1's origin.
     const J1_Z: f64 = 0.7747 + 0.15701;
+
+    #[test]
+    fn unreachable_home_is_refused() {
+        let text = crate::robot::spec::M20ID25_TOML.replace("position_m = [0.60, 0.0, 1.60]", "position_m = [3.0, 0.0, 1.60]");
+        let spec = RobotSpec::from_toml_str(&text).expect("the numbers are valid");
+        let err = Arm::new(spec).unwrap_err();
+        assert!(matches!(err, ArmError::HomeUnreachable(_)), "{err}");
+        assert!(err.to_string().contains("home pose is not reachable"), "{err}");
+    }
 
     #[test]
     fn fk_at_zero_matches_hand_sum_of_origins() {

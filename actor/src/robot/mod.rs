@@ -8,7 +8,7 @@ mod spec;
 
 pub use controller::{ArmDrive, CartesianController, ControllerLimits, DriveConfig};
 pub use kinematics::{
-    Arm, BaseCapsule, DlsParams, IkError, IkOptions, IkSolution, JointRange, JointVector,
+    Arm, ArmError, BaseCapsule, DlsParams, IkError, IkOptions, IkSolution, JointRange, JointVector,
     LinkCapsule, phi_of, pose_error, tool_down_pose, tool_down_rotation, tool_tilt_rad,
 };
 pub use spec::{

@@ -9,7 +9,7 @@ use serde::Deserialize;
 pub const NUM_JOINTS: usize = 6;
 
 /// The embedded default arm, FANUC M-20iD/25 on a 0.7747 m pedestal.
-const M20ID25_TOML: &str = include_str!("../../../assets/robot/fanuc_m20id25.toml");
+pub(crate) const M20ID25_TOML: &str = include_str!("../../../assets/robot/fanuc_m20id25.toml");
 
 /// A robot arm description, as read from TOML. Build one with [`RobotSpec::from_toml_str`] or
 /// [`RobotSpec::default_m20id25`]; both validate it.
@@ -116,8 +116,6 @@ pub enum SpecError {
     Parse(#[from] toml::de::Error),
     #[error("robot spec: `{field}` {problem}")]
     Invalid { field: String, problem: String },
-    #[error("robot spec: home pose is not reachable tool-down from `home.seed_rad`: {0}")]
-    HomeUnreachable(#[source] super::kinematics::IkError),
 }
 
 fn invalid(field: impl Into<String>, problem: impl Into<String>) -> SpecError {
@@ -162,7 +160,8 @@ impl RobotSpec {
         self.joints.iter().position(|j| j.name == name)
     }
 
-    /// Check the numbers; errors name the field, e.g. `joints[2].upper_rad`.
+    /// Check the numbers; errors name the field, e.g. `joints[2].upper_rad`. Whether the home
+    /// pose is reachable is a question for the kinematics, answered by `Arm::new`.
     pub fn validate(&self) -> Result<(), SpecError> {
         let base = &self.base;
         check_positive("base.pedestal_height_m", base.pedestal_height_m)?;
@@ -293,7 +292,6 @@ impl RobotSpec {
                 ));
             }
         }
-        super::kinematics::Arm::solve_home(self).map_err(SpecError::HomeUnreachable)?;
         Ok(())
     }
 }
@@ -345,13 +343,4 @@ mod tests {
         assert!(err.to_string().contains("capsules[2].rides_on"), "{err}");
     }
 
-    #[test]
-    fn unreachable_home_is_refused() {
-        let text = M20ID25_TOML.replace(
-            "position_m = [0.60, 0.0, 1.60]",
-            "position_m = [3.0, 0.0, 1.60]",
-        );
-        let err = RobotSpec::from_toml_str(&text).unwrap_err();
-        assert!(matches!(err, SpecError::HomeUnreachable(_)), "{err}");
-    }
 }

@@ -14,6 +14,7 @@ use crate::cell::{GripState, ResetSpec, StartState, Workcell, layout, pallet};
 use crate::config::{ActionMode, ActivePallet, EpisodeMode, WorkcellConfig};
 use nalgebra::{Isometry3, Vector3};
 use pnp_common::ObsLayout;
+use pnp_common::action::{self, AxisMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -63,13 +64,34 @@ pub struct StepInfo {
     pub jerk_terms: u32,
 }
 
-/// One step's outcome (the observation is written into the caller's buffer).
+/// One step's outcome (the observation is written into the caller's buffer). At most one of
+/// `terminated` and `truncated` is set; [`StepOutcome::end`] says which as one value.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
     pub reward: f64,
     pub terminated: bool,
     pub truncated: bool,
     pub info: StepInfo,
+}
+
+/// How a step left its episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeEnd {
+    Continues,
+    /// Ended by the task (success or failure): nothing follows, no value is bootstrapped.
+    Terminated,
+    /// Cut off at the horizon: the episode could have gone on, its value is bootstrapped.
+    Truncated,
+}
+
+impl StepOutcome {
+    pub fn end(&self) -> EpisodeEnd {
+        match (self.terminated, self.truncated) {
+            (true, _) => EpisodeEnd::Terminated,
+            (false, true) => EpisodeEnd::Truncated,
+            (false, false) => EpisodeEnd::Continues,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default)]
@@ -217,12 +239,10 @@ impl PnpEnv {
                 StartState::Free { flange: h.into(), phi: 0.0 }
             }
             EpisodeStart::Holding => {
-                let mut f = Vector3::new(pick_target.x, pick_target.y, crate::expert::ExpertConfig::default().above_pick_z_m) + o;
-                // As the expert's high waypoints: kept below the arm's tool-down reach there
-                // (over the far corner column a raised start is out of reach).
-                if let Some(top) = self.cell.arm().max_tool_down_height_m(f.x, f.y, 0.0, pick_target.z) {
-                    f.z = f.z.min(top - crate::expert::REACH_MARGIN_M);
-                }
+                // Where the expert lifts a held pallet to, kept within the arm's reach as its
+                // high waypoints are.
+                let mut f = Vector3::new(pick_target.x, pick_target.y, cfg.layout.above_pick_z_m) + o;
+                f.z = layout::within_reach_z(self.cell.arm(), f.x, f.y, pick_target.z, f.z);
                 StartState::Holding { flange: f.into(), phi: 0.0 }
             }
         };
@@ -389,19 +409,8 @@ impl PnpEnv {
         let mut out = [0.0; 4];
         let ignored = self.correction_ignored();
         for i in 0..4 {
-            let a = if ignored { 0.0 } else { (action[i] as f64).clamp(-1.0, 1.0) };
-            out[i] = match m.action_mode {
-                ActionMode::Absolute => m.workspace_min[i] + (a + 1.0) / 2.0 * (m.workspace_max[i] - m.workspace_min[i]),
-                ActionMode::Delta => {
-                    let cur = if i < 3 { self.ep.target[i] } else { self.ep.target_phi };
-                    cur + a * m.delta_max[i]
-                }
-                ActionMode::Residual => {
-                    let (t, phi, _) = self.ep.base_plan;
-                    (if i < 3 { t[i] } else { phi }) + a * m.residual_max[i]
-                }
-            }
-            .clamp(m.workspace_min[i], m.workspace_max[i]);
+            let a = if ignored { 0.0 } else { action::clip_unit(action[i] as f64) };
+            out[i] = self.axis_map(i).denormalize(a).clamp(m.workspace_min[i], m.workspace_max[i]);
         }
         let g = action[4] as f64;
         let h = m.grip_hysteresis;
@@ -426,33 +435,33 @@ impl PnpEnv {
     /// action filter's hold in a grasp phase).
     fn action_xy_at_flange(&self) -> [f64; 2] {
         let ee = self.cell.flange_pose().translation.vector;
+        std::array::from_fn(|i| self.axis_map(i).normalize(ee[i]))
+    }
+
+    /// How commanded axis `i` (x, y, z, phi) maps to its action value in this action mode: the
+    /// workspace's interval (eq. 3.5), or a bound around the last target (delta) or the base
+    /// expert's plan (residual).
+    fn axis_map(&self, i: usize) -> AxisMap {
         let m = &self.cfg.motion;
-        std::array::from_fn(|i| match m.action_mode {
-            ActionMode::Absolute => 2.0 * (ee[i] - m.workspace_min[i]) / (m.workspace_max[i] - m.workspace_min[i]) - 1.0,
-            ActionMode::Delta => (ee[i] - self.ep.target[i]) / m.delta_max[i],
-            ActionMode::Residual => (ee[i] - self.ep.base_plan.0[i]) / m.residual_max[i],
-        })
+        match m.action_mode {
+            ActionMode::Absolute => AxisMap::Range { lo: m.workspace_min[i], hi: m.workspace_max[i] },
+            ActionMode::Delta => {
+                AxisMap::Around { origin: if i < 3 { self.ep.target[i] } else { self.ep.target_phi }, bound: m.delta_max[i] }
+            }
+            ActionMode::Residual => {
+                let (t, phi, _) = self.ep.base_plan;
+                AxisMap::Around { origin: if i < 3 { t[i] } else { phi }, bound: m.residual_max[i] }
+            }
+        }
     }
 
     /// The normalised action that commands `target`, `phi` and the grip (eq. 3.5), for the
     /// expert, which plans in metres.
     pub fn normalize(&self, target: &Vector3<f64>, phi: f64, close: bool) -> [f32; ACT_DIM] {
-        let m = &self.cfg.motion;
         let mut a = [0.0f32; ACT_DIM];
         let vals = [target.x, target.y, target.z, phi];
         for i in 0..4 {
-            let x = match m.action_mode {
-                ActionMode::Absolute => vals[i],
-                ActionMode::Delta | ActionMode::Residual => {
-                    let (origin, bound) = match m.action_mode {
-                        ActionMode::Delta => (if i < 3 { self.ep.target[i] } else { self.ep.target_phi }, m.delta_max[i]),
-                        _ => (if i < 3 { self.ep.base_plan.0[i] } else { self.ep.base_plan.1 }, m.residual_max[i]),
-                    };
-                    a[i] = ((vals[i] - origin) / bound).clamp(-1.0, 1.0) as f32;
-                    continue;
-                }
-            };
-            a[i] = (2.0 * (x - m.workspace_min[i]) / (m.workspace_max[i] - m.workspace_min[i]) - 1.0).clamp(-1.0, 1.0) as f32;
+            a[i] = action::clip_unit(self.axis_map(i).normalize(vals[i])) as f32;
         }
         a[4] = if close { 1.0 } else { -1.0 };
         a

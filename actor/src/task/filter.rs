@@ -16,6 +16,7 @@
 //!
 //! The grip command g passes through unchanged: its timing is the policy's decision.
 
+use pnp_common::action::clip_unit;
 use serde::{Deserialize, Serialize};
 
 /// The filter's parameters (`motion.filter` of the workcell config).
@@ -104,7 +105,6 @@ impl ActionFilter {
     /// Filters one raw action [x, y, z, phi, g]. `hold_xy` is given in a grasp phase: the x and y
     /// (normalised, as the action) that keep the command at the flange's position.
     pub fn apply(&mut self, raw: &[f32; 5], hold_xy: Option<[f64; 2]>) -> [f32; 5] {
-        let clip = |v: f64| v.clamp(-1.0, 1.0);
         if !self.cfg.enabled {
             // Disabled: the clipped raw action, no state (the env clips the same way anyway).
             return raw.map(|v| v.clamp(-1.0, 1.0));
@@ -112,7 +112,7 @@ impl ActionFilter {
         let mut out = *raw;
         // The input is clipped first, as the unfiltered env would saturate it: an
         // out-of-range sample must not wind up the one-euro state beyond the workspace.
-        let x: [f64; N] = std::array::from_fn(|i| clip(raw[i] as f64));
+        let x: [f64; N] = std::array::from_fn(|i| clip_unit(raw[i] as f64));
 
         if self.last.is_none() {
             // First call after a reset: pass through and initialise the state.
@@ -137,7 +137,7 @@ impl ActionFilter {
                 // (c) Slew limit on the change from the previous command.
                 y = y_prev + (y - y_prev).clamp(-c.slew_max[i], c.slew_max[i]);
                 // (d) Workspace clip.
-                y = clip(y);
+                y = clip_unit(y);
                 self.y_prev[i] = y;
             }
         }
@@ -145,7 +145,7 @@ impl ActionFilter {
         // state follows, so the filter resumes from there.
         if let Some(h) = hold_xy.filter(|_| self.cfg.freeze_xy_while_gripping) {
             for i in 0..2 {
-                let y = clip(h[i]);
+                let y = clip_unit(h[i]);
                 (self.x_prev[i], self.dx_prev[i], self.y_prev[i]) = (y, 0.0, y);
             }
         }

@@ -7,5 +7,5 @@ pub mod obs;
 pub mod reward;
 pub mod vec_env;
 
-pub use env::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome};
+pub use env::{ACT_DIM, EpisodeEnd, EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome};
 pub use vec_env::VecEnv;

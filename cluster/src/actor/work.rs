@@ -9,9 +9,10 @@ use anyhow::{bail, Context};
 use pnp_actor::config::WorkcellConfig;
 use pnp_actor::demos::{DemoNoise, DemoRecorder};
 use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome, ACT_DIM};
+use pnp_actor::task::{EpisodeEnd, EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome, ACT_DIM};
+use pnp_common::action;
 use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
-use pnp_learner::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 use pnp_proto::chunk::{ChunkMeta, RolloutChunk, StepFlags};
 use pnp_proto::v1::RegisterResponse;
 use pnp_proto::LayoutHash;
@@ -67,7 +68,7 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
                 let d = ep.obs.len() / (h + 1);
                 let mut c = Rows::new(d);
                 for t in 0..h {
-                    c.push(&ep.obs[t * d..(t + 1) * d], &ep.obs[(t + 1) * d..(t + 2) * d], &ep.acts[t * ACT_DIM..(t + 1) * ACT_DIM], 0.0, ep.stage[t], &ep.infos[t], t + 1 == h, false);
+                    c.push(&ep.obs[t * d..(t + 1) * d], &ep.obs[(t + 1) * d..(t + 2) * d], &ep.acts[t * ACT_DIM..(t + 1) * ACT_DIM], 0.0, ep.stage[t], &ep.infos[t], if t + 1 == h { EpisodeEnd::Truncated } else { EpisodeEnd::Continues });
                 }
                 Ok(c)
             })
@@ -94,7 +95,7 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
                 let mut c = Rows::new(d);
                 loop {
                     let a: Vec<f32> = match &net {
-                        Some(p) => p.mean(&obs).iter().map(|x| x.clamp(-1.0, 1.0)).collect(),
+                        Some(p) => action::clip(&p.mean(&obs)),
                         None => expert.act(&env).to_vec(),
                     };
                     let stage = env.info().stage;
@@ -190,7 +191,7 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
             let (actions, log_probs) = p.sample_with_noise(&obs, noise.next(&mut rng));
             for (j, env) in envs.iter_mut().enumerate() {
                 let a = &actions[j * ACT_DIM..(j + 1) * ACT_DIM];
-                let clipped: Vec<f32> = a.iter().map(|x| x.clamp(-1.0, 1.0)).collect();
+                let clipped = action::clip(a);
                 let stage = env.info().stage;
                 let out = env.step(&clipped, &mut next)?;
                 rows[j].push_outcome(&obs[j * d..(j + 1) * d], &next, a, log_probs[j], stage, &out);
@@ -303,7 +304,7 @@ impl Rows {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn push(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, info: &StepInfo, truncated: bool, terminated: bool) {
+    fn push(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, info: &StepInfo, end: EpisodeEnd) {
         if info.episode_steps <= 1 {
             self.prev = (0, 0);
         }
@@ -318,11 +319,11 @@ impl Rows {
         c.contact_force_n.push(info.contact_force_n as f32);
         c.gripper_force_n.push(info.gripper_force_n as f32);
         c.stage.push(stage);
-        c.flags.push(flags(info, terminated, truncated, grew));
+        c.flags.push(flags(info, end, grew));
     }
 
     fn push_outcome(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, out: &StepOutcome) {
-        self.push(obs, next, a, log_prob, stage, &out.info, out.truncated, out.terminated);
+        self.push(obs, next, a, log_prob, stage, &out.info, out.end());
         *self.c.rewards.last_mut().expect("a row") = out.reward as f32;
     }
 
@@ -336,15 +337,15 @@ fn info_reward(info: &StepInfo) -> f32 {
     info.reward.total as f32
 }
 
-fn flags(info: &StepInfo, terminated: bool, truncated: bool, (grip_failed, violated): (bool, bool)) -> u8 {
+fn flags(info: &StepInfo, end: EpisodeEnd, (grip_failed, violated): (bool, bool)) -> u8 {
     let mut f = 0u8;
     let mut set = |on: bool, bit: u8| {
         if on {
             f |= bit;
         }
     };
-    set(terminated, StepFlags::TERMINATED);
-    set(truncated, StepFlags::TRUNCATED);
+    set(end == EpisodeEnd::Terminated, StepFlags::TERMINATED);
+    set(end == EpisodeEnd::Truncated, StepFlags::TRUNCATED);
     set(info.picked, StepFlags::PICKED);
     set(info.placed, StepFlags::PLACED);
     set(info.seated == Some(true), StepFlags::SEATED);
@@ -356,7 +357,7 @@ fn flags(info: &StepInfo, terminated: bool, truncated: bool, (grip_failed, viola
 #[cfg(test)]
 mod tests {
     use super::ExplorationNoise;
-    use pnp_learner::rng::LearnerRng;
+    use pnp_common::rng::LearnerRng;
 
     fn moments(rho: f32) -> (f64, f64) {
         let mut rng = LearnerRng::seed_from_u64(3);

@@ -26,7 +26,7 @@ use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
 use pnp_common::dataset::{DemoDataset, DemoPhase, Episode, Outcome};
 use pnp_common::runspec::{Phase, RunSpec, SyncMode};
 use pnp_common::ObsLayout;
-use pnp_discriminator::service::{AirlPhaseKind, DiscClient};
+use pnp_discriminator::service::DiscClient;
 use pnp_learner::buffer::RolloutBuffer;
 use pnp_learner::registry::{ppo_config, RunStore};
 use pnp_learner::{Ppo, UpdateStats};
@@ -129,8 +129,8 @@ pub fn run_phase(ctx: &mut RunCtx, phase: Phase) -> anyhow::Result<PhaseEnd> {
     match phase {
         Phase::Demos => demos(ctx),
         Phase::Bc => bc(ctx),
-        Phase::AirlPick => airl(ctx, AirlPhaseKind::Pick),
-        Phase::AirlPlace => airl(ctx, AirlPhaseKind::Place),
+        Phase::AirlPick => airl(ctx, DemoPhase::Pick),
+        Phase::AirlPlace => airl(ctx, DemoPhase::Place),
         Phase::Stage2 => stage2(ctx),
         Phase::Eval => eval(ctx),
     }
@@ -592,7 +592,7 @@ fn assemble(ppo: &Ppo, chunks: &[RolloutChunk], rewards: &[Vec<f32>]) -> Rollout
 
 struct AirlRewards {
     disc: DiscClient,
-    kind: AirlPhaseKind,
+    kind: DemoPhase,
     reward_net_version: u64,
     /// What OpenPhase needs, to reopen the phase on a restarted discriminator.
     demos: Vec<u8>,
@@ -617,7 +617,7 @@ impl AirlRewards {
 }
 
 fn not_open(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| c.downcast_ref::<pnp_discriminator::service::DiscClientError>().is_some_and(|d| d.code == tonic::Code::FailedPrecondition && d.message.contains("not open")))
+    e.chain().any(|c| c.downcast_ref::<pnp_discriminator::service::DiscClientError>().is_some_and(|d| d.phase_not_open))
 }
 
 impl Rewards for AirlRewards {
@@ -677,10 +677,10 @@ fn is_unavailable(e: &anyhow::Error) -> bool {
     })
 }
 
-fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
+fn airl(ctx: &mut RunCtx, kind: DemoPhase) -> anyhow::Result<PhaseEnd> {
     let (phase, demo_name, total, start) = match kind {
-        AirlPhaseKind::Pick => (Phase::AirlPick, "demos/pick.safetensors", ctx.spec.airl.total_timesteps_pick, Start::Home),
-        AirlPhaseKind::Place => (Phase::AirlPlace, "demos/place.safetensors", ctx.spec.airl.total_timesteps_place, Start::Holding),
+        DemoPhase::Pick => (Phase::AirlPick, "demos/pick.safetensors", ctx.spec.airl.total_timesteps_pick, Start::Home),
+        DemoPhase::Place => (Phase::AirlPlace, "demos/place.safetensors", ctx.spec.airl.total_timesteps_place, Start::Holding),
     };
     let demos = ctx.load(Phase::Demos, demo_name)?;
     let tls = ctx.disc_ca.map(|ca| crate::token::client_tls_for(ca, ctx.disc_url)).transpose()?;
@@ -698,10 +698,10 @@ fn airl(ctx: &mut RunCtx, kind: AirlPhaseKind) -> anyhow::Result<PhaseEnd> {
     Ok(PhaseEnd::Completed(summary))
 }
 
-fn reward_kind(kind: AirlPhaseKind) -> NetKind {
+fn reward_kind(kind: DemoPhase) -> NetKind {
     match kind {
-        AirlPhaseKind::Pick => NetKind::RewardPick,
-        AirlPhaseKind::Place => NetKind::RewardPlace,
+        DemoPhase::Pick => NetKind::RewardPick,
+        DemoPhase::Place => NetKind::RewardPlace,
     }
 }
 

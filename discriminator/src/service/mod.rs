@@ -32,34 +32,32 @@ pub use client::{DiscClient, DiscClientError, OpenPhaseInfo, PushResult, TrainRe
 pub use server::{DiscServer, DiscServerOptions, DiscServerStats, DiscShutdown};
 pub use state::{airl_config_from_spec, Refusal, RefusalCode};
 
-/// The two AIRL phases (the demonstrations' own phase type: `as_str()` gives `pick`/`place`).
-pub use pnp_common::DemoPhase as AirlPhaseKind;
-
+use pnp_common::DemoPhase;
 use pnp_proto::v1 as pb;
 use pnp_proto::NetKind;
 
 /// The wire enum of a phase.
-pub fn phase_to_proto(phase: AirlPhaseKind) -> pb::AirlPhase {
+pub fn phase_to_proto(phase: DemoPhase) -> pb::AirlPhase {
     match phase {
-        AirlPhaseKind::Pick => pb::AirlPhase::Pick,
-        AirlPhaseKind::Place => pb::AirlPhase::Place,
+        DemoPhase::Pick => pb::AirlPhase::Pick,
+        DemoPhase::Place => pb::AirlPhase::Place,
     }
 }
 
 /// The phase of a wire enum value; `None` for UNSPECIFIED and unknown numbers.
-pub fn phase_from_proto(v: i32) -> Option<AirlPhaseKind> {
+pub fn phase_from_proto(v: i32) -> Option<DemoPhase> {
     match pb::AirlPhase::try_from(v).ok()? {
-        pb::AirlPhase::Pick => Some(AirlPhaseKind::Pick),
-        pb::AirlPhase::Place => Some(AirlPhaseKind::Place),
+        pb::AirlPhase::Pick => Some(DemoPhase::Pick),
+        pb::AirlPhase::Place => Some(DemoPhase::Place),
         pb::AirlPhase::Unspecified => None,
     }
 }
 
 /// The weight-blob kind of a phase's reward net.
-pub fn reward_net_kind(phase: AirlPhaseKind) -> NetKind {
+pub fn reward_net_kind(phase: DemoPhase) -> NetKind {
     match phase {
-        AirlPhaseKind::Pick => NetKind::RewardPick,
-        AirlPhaseKind::Place => NetKind::RewardPlace,
+        DemoPhase::Pick => NetKind::RewardPick,
+        DemoPhase::Place => NetKind::RewardPlace,
     }
 }
 

@@ -37,7 +37,8 @@ use tonic::transport::Server;
 use tonic::{Request, Response, Status, Streaming};
 
 use super::state::{check_run_id, disc_stats_map, OpenRequest, PhaseState, Refusal, RefusalCode};
-use super::{net_kind_to_proto, phase_from_proto, AirlPhaseKind};
+use super::{net_kind_to_proto, phase_from_proto};
+use pnp_common::DemoPhase;
 use pnp_common::runspec;
 use pnp_proto::v1::discriminator_service_server::{DiscriminatorService, DiscriminatorServiceServer};
 use pnp_proto::v1::{self as pb};
@@ -116,6 +117,10 @@ impl DiscServerStats {
 
 /// The metadata key that marks a refusal's kind where its code alone is ambiguous.
 pub const FAULT_HEADER: &str = "pnp-fault";
+/// [`FAULT_HEADER`]'s value on a call for a phase this server does not hold open (it never was,
+/// or the server restarted since): the caller opens it again, unlike the other
+/// `FailedPrecondition` refusals (a layout mismatch), which no retry mends.
+pub const PHASE_NOT_OPEN: &str = "phase-not-open";
 
 /// The one place where refusals become gRPC statuses.
 fn status(r: Refusal) -> Status {
@@ -135,7 +140,7 @@ fn status(r: Refusal) -> Status {
     }
 }
 
-fn check_phase(v: i32) -> Result<AirlPhaseKind, Status> {
+fn check_phase(v: i32) -> Result<DemoPhase, Status> {
     phase_from_proto(v).ok_or_else(|| Status::invalid_argument(format!("phase {v} is not an AIRL phase (expected AIRL_PHASE_PICK = 1 or AIRL_PHASE_PLACE = 2)")))
 }
 
@@ -143,7 +148,7 @@ fn check_layout_hash(hex: &str) -> Result<LayoutHash, Status> {
     LayoutHash::from_hex(hex).map_err(|e| Status::invalid_argument(e.to_string()))
 }
 
-type Key = (String, AirlPhaseKind);
+type Key = (String, DemoPhase);
 
 /// One phase's slot: its state (None until opened, or after a failed call closed it) and its
 /// published reward net.
@@ -176,7 +181,7 @@ struct Shared {
 
 impl Shared {
     /// The cell of an opened phase; FAILED_PRECONDITION when OpenPhase has not been called.
-    fn cell(&self, run_id: &str, phase: AirlPhaseKind) -> Result<Arc<PhaseCell>, Status> {
+    fn cell(&self, run_id: &str, phase: DemoPhase) -> Result<Arc<PhaseCell>, Status> {
         check_run_id(run_id).map_err(status)?;
         let cell = self.phases.lock().unwrap_or_else(|e| e.into_inner()).get(&(run_id.to_string(), phase)).cloned();
         match cell {
@@ -185,7 +190,7 @@ impl Shared {
         }
     }
 
-    fn cell_or_insert(&self, run_id: &str, phase: AirlPhaseKind) -> Arc<PhaseCell> {
+    fn cell_or_insert(&self, run_id: &str, phase: DemoPhase) -> Arc<PhaseCell> {
         let mut phases = self.phases.lock().unwrap_or_else(|e| e.into_inner());
         let cell = phases.entry((run_id.to_string(), phase)).or_insert_with(|| {
             Arc::new(PhaseCell { state: Mutex::new(None), open: AtomicBool::new(false), reward: watch::channel(None).0 })
@@ -194,13 +199,15 @@ impl Shared {
     }
 }
 
-fn not_open(run_id: &str, phase: AirlPhaseKind) -> Status {
-    Status::failed_precondition(format!("phase `{}` of run `{run_id}` is not open: call OpenPhase first", phase.as_str()))
+fn not_open(run_id: &str, phase: DemoPhase) -> Status {
+    let mut s = Status::failed_precondition(format!("phase `{}` of run `{run_id}` is not open: call OpenPhase first", phase.as_str()));
+    s.metadata_mut().insert(FAULT_HEADER, tonic::metadata::MetadataValue::from_static(PHASE_NOT_OPEN));
+    s
 }
 
 /// Runs `f` on the phase's state on the blocking pool, under the phase's lock. A call that
 /// leaves the state broken (or panics) closes the phase.
-async fn on_phase<T, F>(cell: Arc<PhaseCell>, run_id: &str, phase: AirlPhaseKind, f: F) -> Result<T, Status>
+async fn on_phase<T, F>(cell: Arc<PhaseCell>, run_id: &str, phase: DemoPhase, f: F) -> Result<T, Status>
 where
     T: Send + 'static,
     F: FnOnce(&mut PhaseState, &PhaseCell) -> Result<T, Refusal> + Send + 'static,

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use sha2::{Digest, Sha256};
 use tch::{Device, Tensor};
 
-use super::AirlPhaseKind;
+use pnp_common::DemoPhase;
 use crate::airl::{DiscStats, GeneratorReward};
 use crate::trainer::{Airl, AirlConfig};
 use crate::transitions::Transitions;
@@ -21,7 +21,7 @@ use pnp_common::nets::checkpoint::NetFileError;
 use pnp_common::nets::{encode_net, load_actor_critic_bytes, LoadedActorCritic, RewardNetArch, NET_REWARD};
 use pnp_common::runspec;
 use pnp_common::{DemoDataset, ObsLayout};
-use pnp_learner::env::clip_action;
+use pnp_common::action::clip;
 use pnp_proto::chunk::StepFlags;
 use pnp_proto::{weights, ChunkExpect, LayoutHash, NetKind, RolloutChunk, WeightBlobView, WeightError, WeightExpect};
 
@@ -140,7 +140,7 @@ pub fn check_run_id(run_id: &str) -> Result<(), Refusal> {
 }
 
 /// The folder of one phase of one run.
-pub fn phase_dir(state_dir: &Path, run_id: &str, phase: AirlPhaseKind) -> PathBuf {
+pub fn phase_dir(state_dir: &Path, run_id: &str, phase: DemoPhase) -> PathBuf {
     state_dir.join(run_id).join(phase.as_str())
 }
 
@@ -181,7 +181,7 @@ pub fn list_checkpoints(dir: &Path) -> std::io::Result<Vec<(u64, PathBuf)>> {
 #[derive(Debug, Clone)]
 pub struct OpenRequest {
     pub run_id: String,
-    pub phase: AirlPhaseKind,
+    pub phase: DemoPhase,
     pub layout_hash: LayoutHash,
     pub airl: runspec::Airl,
     pub gamma: f64,
@@ -255,7 +255,7 @@ pub fn chunk_transitions(c: &RolloutChunk) -> Transitions {
     let mut t = Transitions::new(o, a);
     for i in 0..c.t_steps() {
         let terminated = StepFlags(c.flags[i]).has(StepFlags::TERMINATED);
-        t.push(&c.obs[i * o..(i + 1) * o], &clip_action(&c.actions[i * a..(i + 1) * a]), &c.next_obs[i * o..(i + 1) * o], terminated);
+        t.push(&c.obs[i * o..(i + 1) * o], &clip(&c.actions[i * a..(i + 1) * a]), &c.next_obs[i * o..(i + 1) * o], terminated);
     }
     t
 }
@@ -297,7 +297,7 @@ fn to_vec(t: &Tensor) -> Vec<f32> {
 /// One open phase of one run.
 pub struct PhaseState {
     pub run_id: String,
-    pub phase: AirlPhaseKind,
+    pub phase: DemoPhase,
     /// `<state>/<run_id>/<phase>`.
     pub dir: PathBuf,
     /// The demonstrations' layout (the request's hash matches it).

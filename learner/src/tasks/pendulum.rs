@@ -9,7 +9,7 @@
 use rand::Rng;
 
 use crate::env::{Env, StepOutcome};
-use crate::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 
 pub const MAX_SPEED: f64 = 8.0;
 pub const MAX_TORQUE: f64 = 2.0;

@@ -12,7 +12,7 @@
 use rand::Rng;
 
 use crate::env::{Env, StepOutcome};
-use crate::rng::LearnerRng;
+use pnp_common::rng::LearnerRng;
 
 /// Scales `a` back onto the unit disc when it lies outside.
 pub fn clip_to_disc(a: [f32; 2]) -> [f32; 2] {
