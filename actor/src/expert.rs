@@ -3,10 +3,30 @@
 //! place targets, so pose noise shows up as grip misalignment. It drives the same normalised
 //! action interface as the policy, and its dwells are in simulated time.
 
+use crate::cell::Workcell;
 use crate::cell::layout::within_reach_z;
-use crate::task::env::{ACT_DIM, PnpEnv};
+use crate::config::WorkcellConfig;
+use pnp_common::action::ACT_DIM;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+
+/// What the expert reads of its episode, and nothing more: the cell (flange, grip, clock, arm)
+/// and its config, the task's stage, the nominal targets the agent is told, and the sensors'
+/// readings. It commands through the policy's normalised action. `PnpEnv` implements it.
+pub trait ExpertView {
+    fn cell(&self) -> &Workcell;
+    fn config(&self) -> &WorkcellConfig;
+    /// The task's stage: 0 before the pick, 1 once picked, 2 once placed.
+    fn stage(&self) -> u8;
+    /// Nominal pick and place targets of the flange this episode.
+    fn targets(&self) -> (Vector3<f64>, Vector3<f64>);
+    /// The held pallet's offset from a centred grip, as the `sensing` layout's sensor reads it.
+    fn sensed_held_offset(&self) -> [f64; 3];
+    /// The stack camera's reading of the pick column's offset (x, y).
+    fn sensed_pick_offset(&self) -> [f64; 2];
+    /// The normalised action that commands `target`, `phi` and the grip (eq. 3.5).
+    fn normalize(&self, target: &Vector3<f64>, phi: f64, close: bool) -> [f32; ACT_DIM];
+}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -131,8 +151,8 @@ impl Expert {
     }
 
     /// Starts an episode: from home, or (holding) from above the pick.
-    pub fn reset(&mut self, env: &PnpEnv) {
-        self.state = if env.info().stage >= 1 { Waypoint::PassThrough } else { Waypoint::AbovePick };
+    pub fn reset(&mut self, env: &impl ExpertView) {
+        self.state = if env.stage() >= 1 { Waypoint::PassThrough } else { Waypoint::AbovePick };
         self.entered_s = env.cell().time_s();
         self.attempts = 0;
         self.held_offset = [0.0; 2];
@@ -154,7 +174,7 @@ impl Expert {
     }
 
     /// The waypoint's flange target and the grip command.
-    pub fn waypoint(&self, env: &PnpEnv, w: Waypoint) -> (Vector3<f64>, bool) {
+    pub fn waypoint(&self, env: &impl ExpertView, w: Waypoint) -> (Vector3<f64>, bool) {
         let (mut pick, mut place) = env.targets();
         if self.cfg.camera {
             let [dx, dy] = env.sensed_pick_offset();
@@ -200,17 +220,17 @@ impl Expert {
     /// there (DAgger's labeller: a learner that skipped a waypoint, or came at a point from
     /// another side, gets the expert's action from where it is, not a demand to go back to a
     /// waypoint it never reached). A dwell in progress (closing, releasing) is kept.
-    pub fn sync_to_state(&mut self, env: &PnpEnv) {
+    pub fn sync_to_state(&mut self, env: &impl ExpertView) {
         let now = env.cell().time_s();
         let ee = env.cell().flange_pose().translation.vector;
-        let info = env.info();
+        let stage = env.stage();
         let holding = env.cell().grip_state() == crate::cell::GripState::Holding;
         let (pick, place) = env.targets();
         let c = &self.cfg;
         let xy = |p: Vector3<f64>| (ee.xy() - p.xy()).norm();
-        let want = if info.stage >= 2 || (info.stage == 1 && !holding && self.state >= Waypoint::Release) {
+        let want = if stage >= 2 || (stage == 1 && !holding && self.state >= Waypoint::Release) {
             if self.state == Waypoint::Release { Waypoint::Release } else { Waypoint::Retreat }
-        } else if !holding && info.stage == 0 {
+        } else if !holding && stage == 0 {
             let at_pick = (ee - pick).norm() <= c.grip_tolerance_m;
             let over_pick = xy(pick) <= c.via_tolerance_m;
             if env.cell().grip_state() == crate::cell::GripState::Failed {
@@ -257,13 +277,13 @@ impl Expert {
 
     /// Advances the state machine on the current state of `env` and returns the action for the
     /// next step, normalised like the policy's.
-    pub fn act(&mut self, env: &PnpEnv) -> [f32; ACT_DIM] {
+    pub fn act(&mut self, env: &impl ExpertView) -> [f32; ACT_DIM] {
         let (target, phi, close) = self.plan(env);
         env.normalize(&target, phi, close)
     }
 
     /// [`Expert::act`] in the cell's units: the flange target (m), phi (rad) and the grip.
-    pub fn plan(&mut self, env: &PnpEnv) -> (Vector3<f64>, f64, bool) {
+    pub fn plan(&mut self, env: &impl ExpertView) -> (Vector3<f64>, f64, bool) {
         if self.cfg.sensing && env.cell().grip_state() == crate::cell::GripState::Holding {
             // A running mean of the noisy readings while carrying (about 10 steps).
             let o = env.sensed_held_offset();
@@ -273,7 +293,7 @@ impl Expert {
         }
         let now = env.cell().time_s();
         let ee = env.cell().flange_pose().translation.vector;
-        let stage = env.info().stage;
+        let stage = env.stage();
         loop {
             let (target, _) = self.waypoint(env, self.state);
             let reached = (ee - target - self.reach_shift).norm() <= self.tolerance(self.state);

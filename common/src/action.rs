@@ -3,6 +3,9 @@
 //! its inverse and the clip, which the workcell, the learner, the discriminator and the exported
 //! graph all use.
 
+/// The workcell's action (eq. 3.4): flange x, y, z, phi and the grip command.
+pub const ACT_DIM: usize = 5;
+
 /// Clips each entry to [-1, 1]. The policy's Gaussian is unbounded, the action space is not; the
 /// unclipped draw is what a rollout stores (as Stable-Baselines3 does), the clipped one is what
 /// the workcell applies and what the reward nets score.

@@ -10,16 +10,17 @@ use super::filter::ActionFilter;
 use super::obs::{self, Features, Signals};
 use super::reward::{self, RewardTerms};
 use crate::CellError;
+use crate::expert::ExpertView;
 use crate::cell::{GripState, ResetSpec, StartState, Workcell, layout, pallet};
 use crate::config::{ActionMode, ActivePallet, EpisodeMode, WorkcellConfig};
 use nalgebra::{Isometry3, Vector3};
 use pnp_common::ObsLayout;
+pub use pnp_common::action::ACT_DIM;
 use pnp_common::action::{self, AxisMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-pub const ACT_DIM: usize = 5;
 
 /// How an episode starts.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -154,6 +155,31 @@ pub struct PnpEnv {
     filter: ActionFilter,
     /// Residual mode: the blind expert whose command the policy corrects.
     base: Option<Box<crate::expert::Expert>>,
+}
+
+/// What the expert reads of its episode: the env's own accessors.
+impl ExpertView for PnpEnv {
+    fn cell(&self) -> &Workcell {
+        PnpEnv::cell(self)
+    }
+    fn config(&self) -> &WorkcellConfig {
+        PnpEnv::config(self)
+    }
+    fn stage(&self) -> u8 {
+        self.ep.info.stage
+    }
+    fn targets(&self) -> (Vector3<f64>, Vector3<f64>) {
+        PnpEnv::targets(self)
+    }
+    fn sensed_held_offset(&self) -> [f64; 3] {
+        PnpEnv::sensed_held_offset(self)
+    }
+    fn sensed_pick_offset(&self) -> [f64; 2] {
+        PnpEnv::sensed_pick_offset(self)
+    }
+    fn normalize(&self, target: &Vector3<f64>, phi: f64, close: bool) -> [f32; ACT_DIM] {
+        PnpEnv::normalize(self, target, phi, close)
+    }
 }
 
 impl PnpEnv {
