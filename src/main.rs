@@ -689,7 +689,7 @@ fn run(cli: Cli) -> Result<()> {
                 None => Vec::new(),
             };
             if let Some(f) = glb {
-                pnp_actor::replay::write_glb(&trace, &f)?;
+                pnp_actor::glb::write_glb(&trace, &f)?;
                 files.push(f);
             }
             for f in &files {

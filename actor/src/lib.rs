@@ -9,6 +9,7 @@ pub mod dagger;
 pub mod demos;
 pub mod eval;
 pub mod expert;
+pub mod glb;
 pub mod render;
 pub mod replay;
 pub mod robot;

@@ -41,7 +41,7 @@ pub struct RenderTrace {
     /// The robot's pedestal, drawn for orientation.
     pub robot_base: RobotBase,
     /// The cell's bodies and their poses at every step, for the 3-D replay
-    /// ([`crate::replay::write_glb`]); empty when not recorded (the pictures do not use it).
+    /// ([`crate::glb::write_glb`]); empty when not recorded (the pictures do not use it).
     pub replay: crate::replay::Replay,
 }
 

@@ -9,6 +9,7 @@ use std::collections::HashMap;
 use gltf::animation::util::ReadOutputs;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use pnp_actor::WorkcellConfig;
+use pnp_actor::glb;
 use pnp_actor::replay::{self, BodyKind, GripPhase};
 
 /// Per node: the translations, rotations and scales of the file's animation, keyframe by keyframe.
@@ -36,7 +37,7 @@ fn an_expert_episode_replays_as_gltf_with_one_keyframe_per_step() {
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("nested/replay.glb");
-    replay::write_glb(&trace, &path).unwrap();
+    glb::write_glb(&trace, &path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     assert_eq!(&bytes[..4], b"glTF");
     let g = gltf::Gltf::from_slice(&bytes).expect("the gltf crate loads and validates the file");
@@ -165,8 +166,8 @@ fn a_trace_without_a_replay_is_refused() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();
     let (mut trace, _) = pnp_actor::trace::trace_expert_episode(cfg, 1).unwrap();
     trace.replay.steps.pop();
-    let e = replay::glb_bytes(&trace).unwrap_err().to_string();
+    let e = glb::glb_bytes(&trace).unwrap_err().to_string();
     assert!(e.contains("steps"), "{e}");
     trace.replay = Default::default();
-    assert!(replay::glb_bytes(&trace).is_err());
+    assert!(glb::glb_bytes(&trace).is_err());
 }

@@ -452,8 +452,9 @@ fn next_gap(rng: &mut ChaCha8Rng, gaps: &Exp<f64>) -> Duration {
 struct Watch {
     /// The newest progress line: when, phase, steps, and the steps of that update.
     last: Option<(Instant, String, u64, u64)>,
-    /// The phase the run is in (its status lines).
+    /// The phase the run is in (its status lines), and since when.
     phase: String,
+    phase_since: Option<Instant>,
     pending: Option<Pending>,
     /// Seconds between successive updates of one phase with no kill in between.
     intervals: Vec<f64>,
@@ -467,12 +468,18 @@ impl Watch {
         is_ppo(&self.phase) && self.last.as_ref().is_some_and(|(t, p, ..)| *p == self.phase && t.elapsed() < Duration::from_secs(10))
     }
 
-    /// A PPO phase whose progress stopped for [`STALL`], in words.
+    /// A PPO phase whose progress stopped for [`STALL`], or that has shown none for as long
+    /// since it began, in words.
     fn stalled(&self) -> Option<String> {
-        let (t, phase, steps, _) = self.last.as_ref()?;
-        (is_ppo(&self.phase) && *phase == self.phase && t.elapsed() > STALL).then(|| {
-            format!("stalled: no progress in {phase} past {steps} steps for {} s (the newest kill: {})", STALL.as_secs(), self.last_kill.as_deref().unwrap_or("none"))
-        })
+        if !is_ppo(&self.phase) {
+            return None;
+        }
+        let kill = self.last_kill.as_deref().unwrap_or("none");
+        match self.last.as_ref() {
+            Some((t, phase, steps, _)) if *phase == self.phase => (t.elapsed() > STALL)
+                .then(|| format!("stalled: no progress in {phase} past {steps} steps for {} s (the newest kill: {kill})", STALL.as_secs())),
+            _ => self.phase_since.filter(|t| t.elapsed() > STALL).map(|_| format!("stalled: {} made no progress in its first {} s (the newest kill: {kill})", self.phase, STALL.as_secs())),
+        }
     }
 
     /// Reads one line: progress (which settles a pending kill), a phase change or a restart.
@@ -487,6 +494,9 @@ impl Watch {
                 if let Some(p) = self.pending.as_ref().filter(|p| now_in != "-" && now_in != p.phase && !is_ppo(&now_in)) {
                     report.recovery_s.push((t - p.at).as_secs_f64());
                     self.pending = None;
+                }
+                if now_in != self.phase {
+                    self.phase_since = Some(t);
                 }
                 self.phase = now_in;
             }
@@ -665,6 +675,21 @@ mod tests {
         assert!(s.contains("airl-place past 4608 steps") && s.contains("SIGKILL of the actor"), "{s}");
         w.observe("000001-soak running phase=eval", Instant::now(), &mut r);
         assert_eq!(w.stalled(), None, "eval prints no progress lines");
+    }
+
+    #[test]
+    fn a_ppo_phase_that_never_shows_progress_has_stalled_too() {
+        let Some(long_ago) = Instant::now().checked_sub(STALL + Duration::from_secs(1)) else { return };
+        let mut r = SoakReport::default();
+        let mut w = Watch::default();
+        w.observe("000001-soak running phase=bc", long_ago, &mut r);
+        assert_eq!(w.stalled(), None, "not a PPO phase");
+        w.observe("000001-soak running phase=airl-pick", long_ago, &mut r);
+        let s = w.stalled().expect("no progress line in two minutes");
+        assert!(s.contains("airl-pick made no progress in its first"), "{s}");
+        // A phase that has only just begun has not.
+        w.observe("000001-soak running phase=airl-place", Instant::now(), &mut r);
+        assert_eq!(w.stalled(), None);
     }
 
     #[test]

@@ -387,7 +387,9 @@ impl Ppo {
         let b_advantages = Tensor::from_slice(&buf.advantages).to_device(self.device);
         let b_returns = Tensor::from_slice(&buf.returns).to_device(self.device);
         let b_values = Tensor::from_slice(&buf.values).to_device(self.device);
-        let mb_size = cfg.minibatch_size();
+        // The buffer's own size, not the config's num_steps * num_envs: a round of the service
+        // holds as many workcells as sent it chunks.
+        let mb_size = n / cfg.num_minibatches;
 
         // What every minibatch evaluated left for the diagnostics, the one that tripped target_kl
         // included (as Stable-Baselines3 logs them). They stay tensors until the end, where

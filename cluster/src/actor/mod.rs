@@ -81,6 +81,7 @@ pub fn run(opts: &ActorOptions, stop: &AtomicBool) -> anyhow::Result<()> {
         None => None,
     };
     let mut backoff = Duration::from_millis(100);
+    let mut shm = ShmHealth::default();
     while !stop.load(Ordering::Relaxed) {
         let reg = match session.register(&opts.name, 0) {
             Ok(r) => r,
@@ -101,9 +102,13 @@ pub fn run(opts: &ActorOptions, stop: &AtomicBool) -> anyhow::Result<()> {
         let needs_weights = matches!(asg.work, Work::Train { .. } | Work::Eval { policy: EvalPolicy::Learned, .. });
         let hb = heartbeat_thread(session.clone(), &reg, needs_weights, Arc::clone(&changed), Arc::clone(&counters));
         let ctx = work::Ctx { session: &session, reg: &reg, asg: &asg, stop, changed: &changed, counters: &counters };
-        let result = connect(opts, &reg, &asg).and_then(|end| work::execute(&ctx, end));
+        let use_shm = shm.usable(&reg.shm_namespace);
+        let result = connect(opts, &reg, &asg, use_shm).and_then(|end| work::execute(&ctx, end));
         changed.store(true, Ordering::Relaxed);
-        let _ = hb.join();
+        let weights_missing = hb.join().unwrap_or(false);
+        if use_shm && !reg.shm_namespace.is_empty() {
+            shm.assignment_ended(&reg.shm_namespace, weights_missing, counters.policy_version.load(Ordering::Relaxed) > 0);
+        }
         if let Err(e) = result {
             tracing::warn!(error = format!("{e:#}"), "assignment ended with an error; registering again");
             std::thread::sleep(Duration::from_millis(500));
@@ -116,10 +121,47 @@ fn retryable(s: &tonic::Status) -> bool {
     matches!(s.code(), Code::Unavailable | Code::Unknown | Code::DeadlineExceeded | Code::Cancelled | Code::Aborted | Code::ResourceExhausted | Code::Internal)
 }
 
+/// After this many assignments in a row on one iceoryx2 namespace that ended because the
+/// weights never arrived (each with a fresh subscription), the actor takes gRPC instead.
+const SHM_WEIGHT_MISSES: u32 = 3;
+
+/// Whether the learner's iceoryx2 services deliver weights to this actor. Seen in an hour's
+/// soak (docs/cluster.md): a fresh run's first weights never reached the actor over iceoryx2,
+/// through 32 fresh subscriptions in 20 minutes, with no error on either side. The learner's gRPC
+/// end is always open, so the actor goes on there, slower but whole, and says so; a new namespace
+/// (another `pnp train`, a restarted learner) is tried over iceoryx2 again.
+#[derive(Debug, Default)]
+struct ShmHealth {
+    namespace: String,
+    misses: u32,
+}
+
+impl ShmHealth {
+    fn usable(&self, namespace: &str) -> bool {
+        self.namespace != namespace || self.misses < SHM_WEIGHT_MISSES
+    }
+
+    fn assignment_ended(&mut self, namespace: &str, weights_missing: bool, got_weights: bool) {
+        if self.namespace != namespace {
+            *self = ShmHealth { namespace: namespace.to_string(), misses: 0 };
+        }
+        if weights_missing {
+            self.misses += 1;
+            if self.misses == SHM_WEIGHT_MISSES {
+                tracing::warn!(namespace, misses = self.misses, "iceoryx2 has delivered no weights to {} fresh subscriptions in a row; sending over gRPC from now on", self.misses);
+            }
+        } else if got_weights {
+            // An assignment that had its weights and ended for another reason.
+            self.misses = 0;
+        }
+    }
+}
+
 /// Beats every `heartbeat_interval_ms`; sets `changed` when the learner hands out other work,
 /// says stop, or has not answered for `heartbeat_timeout_ms`, or (`needs_weights`) when the
 /// learner's newest policy has not arrived for four heartbeat timeouts.
-fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, needs_weights: bool, changed: Arc<AtomicBool>, counters: Arc<ActorCounters>) -> std::thread::JoinHandle<()> {
+/// The thread's result: whether it ended the assignment because the weights never arrived.
+fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, needs_weights: bool, changed: Arc<AtomicBool>, counters: Arc<ActorCounters>) -> std::thread::JoinHandle<bool> {
     let (id, epoch) = (reg.actor_id, reg.assignment_epoch);
     let interval = Duration::from_millis(reg.heartbeat_interval_ms.max(50) as u64);
     let timeout = Duration::from_millis(reg.heartbeat_timeout_ms.max(200) as u64);
@@ -140,6 +182,7 @@ fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, nee
                         if since.elapsed() > 4 * timeout {
                             tracing::warn!(have = v, latest = r.latest_policy_version, "the newest weights have not arrived; registering again");
                             changed.store(true, Ordering::Relaxed);
+                            return true;
                         }
                     } else {
                         behind_since = None;
@@ -158,19 +201,23 @@ fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, nee
                 std::thread::sleep(Duration::from_millis(20).min(interval));
             }
         }
+        false
     })
 }
 
-/// The chunk transport for this assignment: shared memory when the learner offers it and it is
-/// reachable (same host or IPC namespace), gRPC otherwise.
-fn connect(opts: &ActorOptions, reg: &pnp_proto::v1::RegisterResponse, asg: &Assignment) -> anyhow::Result<Box<dyn ActorEnd>> {
+/// The chunk transport for this assignment: shared memory when the learner offers it, it is
+/// reachable (same host or IPC namespace) and `use_shm` (it has not failed to deliver weights,
+/// [`ShmHealth`]), gRPC otherwise.
+fn connect(opts: &ActorOptions, reg: &pnp_proto::v1::RegisterResponse, asg: &Assignment, use_shm: bool) -> anyhow::Result<Box<dyn ActorEnd>> {
     let layout = pnp_actor::task::obs::layout(&asg.layout).with_context(|| format!("unknown observation layout `{}`", asg.layout))?;
     if layout.hash() != asg.layout_hash {
         bail!("observation layout `{}` hashes to {} here, the learner has {}: the feature lists differ", asg.layout, layout.hash(), asg.layout_hash);
     }
     let hash = LayoutHash::from_hex(&asg.layout_hash).map_err(|e| anyhow::anyhow!("layout hash: {e:?}"))?;
     let spec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
-    if opts.transport != TransportChoice::Grpc && !reg.shm_namespace.is_empty() {
+    if !use_shm {
+        tracing::info!(namespace = %reg.shm_namespace, "sending over gRPC: iceoryx2 did not deliver weights here");
+    } else if opts.transport != TransportChoice::Grpc && !reg.shm_namespace.is_empty() {
         match ShmActor::new(&reg.shm_namespace, reg.actor_id, spec, &ShmLimits::default()) {
             Ok(end) if end.learner_present() => {
                 tracing::info!(namespace = %reg.shm_namespace, "sending over iceoryx2");
@@ -205,4 +252,35 @@ fn serve_metrics(addr: SocketAddr, counters: &Arc<ActorCounters>) -> anyhow::Res
         std::thread::sleep(Duration::from_millis(500));
     });
     Ok(pnp_telemetry::serve(addr, m)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{ShmHealth, SHM_WEIGHT_MISSES};
+
+    #[test]
+    fn iceoryx2_is_given_up_on_one_namespace_after_repeated_weight_misses_only() {
+        let mut h = ShmHealth::default();
+        assert!(h.usable("ns-1"));
+        for _ in 0..SHM_WEIGHT_MISSES - 1 {
+            h.assignment_ended("ns-1", true, false);
+        }
+        assert!(h.usable("ns-1"), "not yet");
+        // An assignment that got weights clears the count.
+        h.assignment_ended("ns-1", false, true);
+        for _ in 0..SHM_WEIGHT_MISSES - 1 {
+            h.assignment_ended("ns-1", true, false);
+        }
+        assert!(h.usable("ns-1"));
+        // Weights that came and then stopped coming count too.
+        h.assignment_ended("ns-1", true, true);
+        assert!(!h.usable("ns-1"), "given up after {SHM_WEIGHT_MISSES} misses in a row");
+        // Other work ending (no weights needed) neither counts nor clears.
+        h.assignment_ended("ns-1", false, false);
+        assert!(!h.usable("ns-1"));
+        // Another learner's namespace is tried again.
+        assert!(h.usable("ns-2"));
+        h.assignment_ended("ns-2", false, true);
+        assert!(h.usable("ns-2"));
+    }
 }

@@ -419,12 +419,9 @@ fn train_rounds(ctx: &mut RunCtx, t: Training, rewards: &mut dyn Rewards) -> any
         let mut buf = assemble(&ppo, &chunks, &labels);
         ppo.counters.num_timesteps += buf.len() as u64;
         ppo.compute_advantages(&mut buf);
-        let envs_cfg = ppo.config.num_envs;
-        ppo.config.num_envs = buf.num_envs;
         ppo.freeze_policy = ppo.counters.num_updates < warmup;
         let stats = ppo.update(&buf);
         ppo.freeze_policy = false;
-        ppo.config.num_envs = envs_cfg;
         blob = ctx.policy_blob(&ppo)?;
         publish(ctx, &blob)?;
         let update_s = t_busy.elapsed().as_secs_f64() - label_s;
