@@ -10,13 +10,13 @@ round: with MuJoCo's defaults (no sleeping), and with its sleeping enabled (pnp 
 pallets sleep, and the MuJoCo used here, 4.2.0, can too).
 
 The MuJoCo model is generated here from the project's own numbers: `assets/robot/*.toml` (the
-arm), the defaults in `actor/src/config.rs` with the scenario's `assets/scenarios/worn.toml` on
+arm), the defaults in `workcell/src/config.rs` with the scenario's `assets/scenarios/worn.toml` on
 top (layout, pallet, gripper, motion, timing, wear), and the finger servo's constants in
-`actor/src/cell/workcell.rs`. Numbers that the project keeps as literals in code are hard-coded
+`workcell/src/cell/workcell.rs`. Numbers that the project keeps as literals in code are hard-coded
 below with the name of the file they come from. docs/workcell.md, "Against MuJoCo", says what the
 model holds and how it differs from pnp's cell.
 
-How the MuJoCo cell is stepped (as `actor/src/bench.rs` steps pnp's):
+How the MuJoCo cell is stepped (as `workcell/src/bench.rs` steps pnp's):
 - the same random walk, bit for bit (pnp's ChaCha8 streams are reproduced here): the 4 target
   coordinates in [-1, 1] each move by U(-0.1, 0.1) per env step, the grip command flips with
   probability 0.02 per step, a fresh walk each episode;
@@ -119,7 +119,7 @@ def rust_const(path, name):
 def project_config(root=ROOT, scenario=SCENARIO):
     """The workcell config of `scenario` (config.rs defaults, then the preset file), the robot
     spec and the constants this model needs."""
-    d = rust_defaults(root / "actor/src/config.rs")
+    d = rust_defaults(root / "workcell/src/config.rs")
     sections = {"timing": "TimingConfig", "layout": "LayoutConfig", "pallet": "PalletConfig",
                 "gripper": "GripperConfig", "motion": "MotionConfig", "wear": "WearConfig",
                 "solver": "SolverConfig", "task": "TaskConfig"}
@@ -128,17 +128,17 @@ def project_config(root=ROOT, scenario=SCENARIO):
     for sec, vals in preset.items():
         if isinstance(vals, dict):
             cfg[sec].update(vals)
-    ctl = rust_defaults(root / "actor/src/robot/controller.rs")
+    ctl = rust_defaults(root / "workcell/src/robot/controller.rs")
     cfg["controller"] = ctl["ControllerLimits"]
     cfg["drive"] = ctl["DriveConfig"]
-    wc = root / "actor/src/cell/workcell.rs"
+    wc = root / "workcell/src/cell/workcell.rs"
     cfg["finger_servo"] = {"stiffness_n_m": rust_const(wc, "FINGER_STIFFNESS_N_M"),
                            "damping_n_s_m": rust_const(wc, "FINGER_DAMPING_N_S_M")}
     robot = tomllib.loads((root / "assets/robot/fanuc_m20id25.toml").read_text())
     return cfg, robot
 
 
-# ---- layout (actor/src/cell/layout.rs) ---------------------------------------------------
+# ---- layout (workcell/src/cell/layout.rs) ---------------------------------------------------
 
 def slot_indices(i):
     return i // 4, i % 2, (i // 2) % 2
@@ -178,12 +178,12 @@ def pallets_already_placed(L, active):
 
 # ---- the MJCF -----------------------------------------------------------------------------
 
-# Collision bits, as actor/src/cell/parts.rs `groups`: the arm and gripper touch neither each
+# Collision bits, as workcell/src/cell/parts.rs `groups`: the arm and gripper touch neither each
 # other nor the pedestal; the pedestal touches only pallets.
 WORLD, PALLETS, ROBOT, PEDESTAL = 1, 2, 4, 8
 COL = {"world": (WORLD, PALLETS | ROBOT), "pallet": (PALLETS, WORLD | PALLETS | ROBOT | PEDESTAL),
        "robot": (ROBOT, WORLD | PALLETS), "pedestal": (PEDESTAL, PALLETS)}
-# actor/src/cell/workcell.rs: the stands reach 0.35 m past the outer targets; floor friction 0.6.
+# workcell/src/cell/workcell.rs: the stands reach 0.35 m past the outer targets; floor friction 0.6.
 STAND_MARGIN_M = 0.35
 FLOOR_FRICTION = 0.6
 # Arm servo bandwidth (our choice: pnp's arm is kinematic, i.e. infinitely stiff; 15 Hz is as
@@ -203,7 +203,7 @@ def col(kind):
 
 
 def pallet_parts(p, pitch):
-    """pnp's pallet compound (actor/src/cell/pallet.rs `pallet_parts`) as boxes and a cylinder:
+    """pnp's pallet compound (workcell/src/cell/pallet.rs `pallet_parts`) as boxes and a cylinder:
     (type, pos, size). The band walls lose their 8 mm lead-in chamfer (pnp: convex hulls)."""
     h, bt, wt = p["band_height_m"], p["base_plate_thickness_m"], p["wall_thickness_m"]
     fx, fy = p["footprint_m"][0] / 2, p["footprint_m"][1] / 2
@@ -268,7 +268,7 @@ def build_mjcf(cfg, robot, sleep=False, arm_gains=None):
             if c["rides_on"] == j["name"]:
                 out.append(f'{indent}<geom name="{c["name"]}" type="capsule" fromto="{f(*c["a_m"], *c["b_m"])}" size="{c["radius_m"]:.6g}" density="{ARM_DENSITY:g}" {col("robot")}/>')
     # The flange (robot.flange is the identity for the M-20iD/25), the palm and the fingers, as
-    # actor/src/cell/workcell.rs builds them: the flange's z points out of the tool.
+    # workcell/src/cell/workcell.rs builds them: the flange's z points out of the tool.
     fl = robot["flange"]
     out.append(f'{indent}<body name="flange" pos="{f(*fl["origin_xyz_m"])}" euler="{f(*fl["origin_rpy_rad"])}" gravcomp="1">')
     indent += "  "
@@ -355,7 +355,7 @@ def arm_servo_gains(mujoco, cfg, robot, q_home):
 class ToolDownIk:
     """Joint angles for a tool-down flange at (x, y, z) turned by phi, with J4 = 0: J2, J3 and
     J5 then rotate about parallel axes and J2 + J3 + J5 = pi/2 keeps the tool down, phi = J1 -
-    J6 (actor/src/robot/kinematics.rs `tool_down_pose`). The elbow-up branch that pnp's working
+    J6 (workcell/src/robot/kinematics.rs `tool_down_pose`). The elbow-up branch that pnp's working
     range keeps; out-of-reach targets are projected onto the reach, and every joint is clamped
     to the working range, as pnp's drive clamps."""
 
@@ -394,7 +394,7 @@ class ToolDownIk:
         return [min(max(v, lo), hi) for v, lo, hi in zip(q, self.lo, self.hi)]
 
 
-# ---- pnp's Cartesian controller (actor/src/robot/controller.rs), once per env step --------
+# ---- pnp's Cartesian controller (workcell/src/robot/controller.rs), once per env step --------
 
 def stoppable_speed(distance, accel, dt):
     if distance <= 0.0:
@@ -536,7 +536,7 @@ def _f32(v):
 
 
 def wander_actions(seed, n):
-    """actor/src/bench.rs `Wander`: the 4 target coordinates move by U(-0.1, 0.1) per step
+    """workcell/src/bench.rs `Wander`: the 4 target coordinates move by U(-0.1, 0.1) per step
     (f32, clamped to [-1, 1]), the grip command flips with probability 0.02."""
     rng, a, out = RustRng(seed), [0.0] * 5, []
     for _ in range(n):
@@ -820,8 +820,8 @@ def main():
         ik = ToolDownIk(robot)
         gains = arm_servo_gains(mujoco, cfg, robot, ik.solve(*cfg["layout"]["home_m"], 0.0))
         head = ("<!-- Generated by `python scripts/bench_mujoco.py --write-model` from assets/robot/fanuc_m20id25.toml,\n"
-                f"     actor/src/config.rs with assets/scenarios/{SCENARIO}.toml, actor/src/robot/controller.rs and\n"
-                "     actor/src/cell/workcell.rs (MuJoCo " + mujoco.__version__ + "). Regenerate rather than edit. The bench\n"
+                f"     workcell/src/config.rs with assets/scenarios/{SCENARIO}.toml, workcell/src/robot/controller.rs and\n"
+                "     workcell/src/cell/workcell.rs (MuJoCo " + mujoco.__version__ + "). Regenerate rather than edit. The bench\n"
                 "     builds the same model in memory, once with sleeping off (as here) and once with it on.\n"
                 "     pallet0 is each episode's active pallet: a reset moves it to the drawn slot and writes\n"
                 "     its nesting spheres' positions and radii. -->\n")

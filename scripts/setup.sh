@@ -113,7 +113,7 @@ if [ "${PNP_SETUP_GYM:-0}" = "1" ] || [ "${PNP_SETUP_PYTHON_TESTS:-0}" = "1" ]; 
     log "installing maturin and gymnasium"
     "$PY" -m pip install --quiet --disable-pip-version-check "maturin==$MATURIN_VERSION" gymnasium numpy
   fi
-  gym_stamp="$(cd "$PNP_ROOT" && find gym/src gym/python gym/Cargo.toml gym/pyproject.toml actor common assets Cargo.toml Cargo.lock \
+  gym_stamp="$(cd "$PNP_ROOT" && find gym/src gym/python gym/Cargo.toml gym/pyproject.toml workcell common assets Cargo.toml Cargo.lock \
     -type f ! -name '*.pyc' -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
   if [ "$(cat "$PNP_VENV/.pnp_gym.stamp" 2>/dev/null)" != "$gym_stamp" ] || ! "$PY" -c "import pnp_gym" 2>/dev/null; then
     log "building pnp_gym (maturin, release)"

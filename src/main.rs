@@ -4,8 +4,8 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use pnp_actor::WorkcellConfig;
-use pnp_actor::eval::{EvalReport, Tally};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::eval::{EvalReport, Tally};
 use pnp_common::dataset::DemoPhase;
 use std::path::PathBuf;
 
@@ -304,7 +304,7 @@ fn evaluate_policy_file(path: &std::path::Path, layout: Option<&str>, mut cfg: W
     cfg.task.obs_layout = obs_layout.name.clone();
     cfg.validate().context("the evaluation's workcell config")?;
     let d = obs_layout.dim() as i64;
-    Ok(pnp_actor::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, |obs| policy_mean(&net, obs, d), progress)?)
+    Ok(pnp_workcell::eval::evaluate_policy(cfg, &path.display().to_string(), episodes, seed, |obs| policy_mean(&net, obs, d), progress)?)
 }
 
 /// A saved actor-critic and the layout it is fed: `layout`, or the one it was trained on.
@@ -313,7 +313,7 @@ fn load_policy_file(path: &std::path::Path, layout: Option<&str>) -> Result<(pnp
     let bytes = policy_net_bytes(path)?;
     let (header, _) = pnp_common::nets::checkpoint::decode_net(path, &bytes, pnp_common::nets::NET_ACTOR_CRITIC)?;
     let name = layout.unwrap_or(&header.layout_name).to_string();
-    let obs_layout = pnp_actor::task::obs::layout(&name).with_context(|| format!("--layout: unknown observation layout `{name}` (known: {:?}, each optionally with `:scaled`)", pnp_actor::task::obs::LAYOUT_NAMES))?;
+    let obs_layout = pnp_workcell::task::obs::layout(&name).with_context(|| format!("--layout: unknown observation layout `{name}` (known: {:?}, each optionally with `:scaled`)", pnp_workcell::task::obs::LAYOUT_NAMES))?;
     let net = pnp_common::nets::load_actor_critic_bytes(path, &bytes, &obs_layout, tch::Device::Cpu)?;
     tch::set_num_threads(1);
     Ok((net, obs_layout))
@@ -331,7 +331,7 @@ fn policy_net_bytes(path: &std::path::Path) -> Result<Vec<u8>> {
     let state: serde_json::Value = serde_json::from_str(meta.get("state").map_or("", String::as_str))
         .with_context(|| format!("{}: the PPO checkpoint's state does not parse", path.display()))?;
     let name = state["layout_name"].as_str().with_context(|| format!("{}: the PPO checkpoint names no layout", path.display()))?;
-    let layout = pnp_actor::task::obs::layout(name).with_context(|| format!("{}: unknown observation layout `{name}`", path.display()))?;
+    let layout = pnp_workcell::task::obs::layout(name).with_context(|| format!("{}: unknown observation layout `{name}`", path.display()))?;
     let ppo = pnp_learner::Ppo::load_checkpoint_bytes(path, &bytes, &layout, tch::Device::Cpu)?;
     ppo.encode_nets(&layout)
 }
@@ -421,14 +421,14 @@ fn run(cli: Cli) -> Result<()> {
             let report = match policy.as_str() {
                 "expert" | "expert-sensing" | "expert-vision" => {
                     let expert = match policy.as_str() {
-                        "expert" => pnp_actor::expert::ExpertConfig::default(),
-                        p => pnp_actor::expert::ExpertConfig::sensing(p == "expert-vision"),
+                        "expert" => pnp_workcell::expert::ExpertConfig::default(),
+                        p => pnp_workcell::expert::ExpertConfig::sensing(p == "expert-vision"),
                     };
-                    pnp_actor::eval::evaluate_expert_with(cfg, expert, episodes, seed, &mut progress)?
+                    pnp_workcell::eval::evaluate_expert_with(cfg, expert, episodes, seed, &mut progress)?
                 }
                 // The zero action: in residual mode, the base expert alone (the residual's
                 // starting point).
-                "zero" => pnp_actor::eval::evaluate_policy(cfg, "zero", episodes, seed, |_| vec![0.0; pnp_actor::task::ACT_DIM], &mut progress)?,
+                "zero" => pnp_workcell::eval::evaluate_policy(cfg, "zero", episodes, seed, |_| vec![0.0; pnp_workcell::task::ACT_DIM], &mut progress)?,
                 file if onnx::is_onnx(std::path::Path::new(file)) => {
                     let mut p = onnx::OnnxPolicy::load(std::path::Path::new(file))?;
                     if let Some(l) = &layout
@@ -443,7 +443,7 @@ fn run(cli: Cli) -> Result<()> {
                     cfg.task.obs_layout = p.layout.clone();
                     cfg.validate().context("the evaluation's workcell config")?;
                     let mut failed = None;
-                    let report = pnp_actor::eval::evaluate_policy(
+                    let report = pnp_workcell::eval::evaluate_policy(
                         cfg,
                         file,
                         episodes,
@@ -451,7 +451,7 @@ fn run(cli: Cli) -> Result<()> {
                         |obs| {
                             p.act(obs).unwrap_or_else(|e| {
                                 failed.get_or_insert(e);
-                                vec![0.0; pnp_actor::task::ACT_DIM]
+                                vec![0.0; pnp_workcell::task::ACT_DIM]
                             })
                         },
                         &mut progress,
@@ -519,8 +519,8 @@ fn run(cli: Cli) -> Result<()> {
                 Phase::Place => DemoPhase::Place,
             };
             let bar = progress_bar(episodes, &format!("demos {} {s}", phase.as_str()));
-            let noise = pnp_actor::demos::DemoNoise::default();
-            let data = pnp_actor::demos::record(cfg, phase, episodes, seed, &noise, |d| bar.set_position(d))?;
+            let noise = pnp_workcell::demos::DemoNoise::default();
+            let data = pnp_workcell::demos::record(cfg, phase, episodes, seed, &noise, |d| bar.set_position(d))?;
             bar.finish_and_clear();
             data.write(&out)?;
             let n = data.len();
@@ -554,7 +554,7 @@ fn run(cli: Cli) -> Result<()> {
             let layout = meta.layout.clone();
             let env: WorkcellConfig = serde_json::from_value(meta.scenario_config.clone()).context("the demonstrations' workcell config")?;
             let spec = pnp_common::runspec::small_run_spec();
-            let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), layout.dim(), pnp_actor::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
+            let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), layout.dim(), pnp_workcell::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
             let bc = pnp_common::runspec::Bc { gradient_steps: steps, dagger_rounds, dagger_episodes, dagger_gradient_steps: dagger_steps, ..Default::default() };
             let t0 = std::time::Instant::now();
             let report = pnp_cluster::bc::clone_with_dagger(&mut ppo, data, &bc, &env, seed, |r| eprintln!("bc: fit {r} done after {:.0} s", t0.elapsed().as_secs_f64()))?;
@@ -564,7 +564,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench { what: BenchWhat::Env { scenario: s, steps, k, json } } => {
             let steps = positive("steps", steps)?;
             let k = positive("k", k)? as usize;
-            let r = pnp_actor::bench::bench_env(&s, steps, k)?;
+            let r = pnp_workcell::bench::bench_env(&s, steps, k)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -654,7 +654,7 @@ fn run(cli: Cli) -> Result<()> {
             let mut cfg = scenario(&s)?;
             set_action_mode(&mut cfg, action_mode.as_deref())?;
             let (trace, info) = if policy == "expert" {
-                pnp_actor::trace::trace_expert_episode(cfg, seed)?
+                pnp_workcell::trace::trace_expert_episode(cfg, seed)?
             } else if onnx::is_onnx(std::path::Path::new(&policy)) {
                 let mut p = onnx::OnnxPolicy::load(std::path::Path::new(&policy))?;
                 if action_mode.is_none() {
@@ -662,10 +662,10 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 cfg.task.obs_layout = p.layout.clone();
                 let mut failed = None;
-                let traced = pnp_actor::trace::trace_episode(cfg, seed, &policy, |_, obs, _| {
+                let traced = pnp_workcell::trace::trace_episode(cfg, seed, &policy, |_, obs, _| {
                     p.act(obs).unwrap_or_else(|e| {
                         failed.get_or_insert(e);
-                        vec![0.0; pnp_actor::task::ACT_DIM]
+                        vec![0.0; pnp_workcell::task::ACT_DIM]
                     })
                 })?;
                 if let Some(e) = failed {
@@ -682,14 +682,14 @@ fn run(cli: Cli) -> Result<()> {
                 let (net, layout) = load_policy_file(path, None)?;
                 cfg.task.obs_layout = layout.name.clone();
                 let d = layout.dim() as i64;
-                pnp_actor::trace::trace_episode(cfg, seed, &policy, |_, obs, _| policy_mean(&net, obs, d))?
+                pnp_workcell::trace::trace_episode(cfg, seed, &policy, |_, obs, _| policy_mean(&net, obs, d))?
             };
             let mut files = match &out {
-                Some(dir) => pnp_actor::render::render_episode(&trace, dir)?,
+                Some(dir) => pnp_workcell::render::render_episode(&trace, dir)?,
                 None => Vec::new(),
             };
             if let Some(f) = glb {
-                pnp_actor::glb::write_glb(&trace, &f)?;
+                pnp_workcell::glb::write_glb(&trace, &f)?;
                 files.push(f);
             }
             for f in &files {

@@ -23,8 +23,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{bail, ensure, Context, Result};
-use pnp_actor::config::WorkcellConfig;
-use pnp_actor::task::obs;
+use pnp_workcell::config::WorkcellConfig;
+use pnp_workcell::task::obs;
 use prost::Message;
 use sha2::{Digest, Sha256};
 use tract_onnx::pb;
@@ -116,8 +116,8 @@ pub fn export(policy: &Path, cell: &WorkcellConfig, out: &Path) -> Result<Export
             initializer: g.initializers,
             input: vec![value_info("obs", d as i64, &format!("raw features: {}", input.features.join(", ")))],
             output: vec![
-                value_info("action", pnp_actor::task::ACT_DIM as i64, "[x, y, z, phi, g] in [-1, 1]: what the cell is fed"),
-                value_info("action_mean", pnp_actor::task::ACT_DIM as i64, "the Gaussian's mean before the clip"),
+                value_info("action", pnp_workcell::task::ACT_DIM as i64, "[x, y, z, phi, g] in [-1, 1]: what the cell is fed"),
+                value_info("action_mean", pnp_workcell::task::ACT_DIM as i64, "the Gaussian's mean before the clip"),
             ],
             ..Default::default()
         }),
@@ -280,17 +280,17 @@ pub fn record_samples(policy: &Path, cell: &WorkcellConfig, steps: usize, seed: 
     let features = obs::features(&header.layout_name).expect("a known layout has features");
     let mut cfg = cell.clone();
     cfg.task.obs_layout = obs::parse_name(&header.layout_name).0.to_string();
-    cfg.task.episode_mode = pnp_actor::config::EpisodeMode::TerminateOnSuccess;
+    cfg.task.episode_mode = pnp_workcell::config::EpisodeMode::TerminateOnSuccess;
     if let Some(m) = header.action_mode.as_deref().and_then(pnp_common::runspec::ActionModeName::parse) {
         cfg.motion.action_mode = m.into();
     }
-    let mut env = pnp_actor::task::PnpEnv::new(cfg)?;
+    let mut env = pnp_workcell::task::PnpEnv::new(cfg)?;
     let d = env.obs_dim();
     let (mut raw, mut next, mut fed) = (vec![0f32; d], vec![0f32; d], vec![0f32; d]);
-    let (mut all_obs, mut all_act) = (Vec::with_capacity(steps * d), Vec::with_capacity(steps * pnp_actor::task::ACT_DIM));
+    let (mut all_obs, mut all_act) = (Vec::with_capacity(steps * d), Vec::with_capacity(steps * pnp_workcell::task::ACT_DIM));
     let mut episode = 0u64;
-    let reset = |env: &mut pnp_actor::task::PnpEnv, e: u64, raw: &mut [f32]| -> Result<()> {
-        env.reset(seed.wrapping_add(e), pnp_actor::task::ResetOptions { start: pnp_actor::task::EpisodeStart::Home, ..Default::default() })?;
+    let reset = |env: &mut pnp_workcell::task::PnpEnv, e: u64, raw: &mut [f32]| -> Result<()> {
+        env.reset(seed.wrapping_add(e), pnp_workcell::task::ResetOptions { start: pnp_workcell::task::EpisodeStart::Home, ..Default::default() })?;
         env.observe(raw);
         Ok(())
     };
@@ -319,7 +319,7 @@ pub fn record_samples(policy: &Path, cell: &WorkcellConfig, steps: usize, seed: 
     }
     let tensors = BTreeMap::from([
         ("obs".to_string(), tch::Tensor::from_slice(&all_obs).view([steps as i64, d as i64])),
-        ("action".to_string(), tch::Tensor::from_slice(&all_act).view([steps as i64, pnp_actor::task::ACT_DIM as i64])),
+        ("action".to_string(), tch::Tensor::from_slice(&all_act).view([steps as i64, pnp_workcell::task::ACT_DIM as i64])),
     ]);
     let meta = std::collections::HashMap::from([
         ("source".to_string(), policy.display().to_string()),

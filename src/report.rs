@@ -69,17 +69,17 @@ pub fn write_report(run: &Path, out: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// The run's evaluation cell (its scenario, layout and action mode) and observation layout.
-fn eval_cell(spec: &pnp_common::runspec::RunSpec) -> Result<(pnp_actor::WorkcellConfig, pnp_common::ObsLayout)> {
+fn eval_cell(spec: &pnp_common::runspec::RunSpec) -> Result<(pnp_workcell::WorkcellConfig, pnp_common::ObsLayout)> {
     let name = spec.layout_name();
-    let layout = pnp_actor::task::obs::layout(&name).with_context(|| format!("the run's layout `{name}`"))?;
-    let mut cfg = pnp_actor::WorkcellConfig::scenario(spec.scenario.of(pnp_common::runspec::Phase::Eval)).context("the run's evaluation scenario")?;
+    let layout = pnp_workcell::task::obs::layout(&name).with_context(|| format!("the run's layout `{name}`"))?;
+    let mut cfg = pnp_workcell::WorkcellConfig::scenario(spec.scenario.of(pnp_common::runspec::Phase::Eval)).context("the run's evaluation scenario")?;
     cfg.task.obs_layout = name;
     cfg.motion.action_mode = spec.action_mode.into();
     Ok((cfg, layout))
 }
 
 /// `rewards.png` from the run's AIRL reward nets, if it has any.
-fn reward_heatmaps(run: &Path, cfg: &pnp_actor::WorkcellConfig, layout: &pnp_common::ObsLayout, seed: u64, out: &Path) -> Result<Option<(PathBuf, Vec<String>)>> {
+fn reward_heatmaps(run: &Path, cfg: &pnp_workcell::WorkcellConfig, layout: &pnp_common::ObsLayout, seed: u64, out: &Path) -> Result<Option<(PathBuf, Vec<String>)>> {
     let pick = heatmaps::load_reward_net(run, "airl-pick", layout)?;
     let place = heatmaps::load_reward_net(run, "airl-place", layout)?;
     if pick.is_none() && place.is_none() {
@@ -103,16 +103,16 @@ const TRAJECTORY_EPISODES: u64 = 3;
 
 /// `trajectories.png`: the newest policy of the run against the expert, on the first
 /// evaluation episodes.
-fn policy_trajectories(run: &Path, cfg: &pnp_actor::WorkcellConfig, seed: u64, out: &Path) -> Result<Option<(PathBuf, Vec<String>)>> {
+fn policy_trajectories(run: &Path, cfg: &pnp_workcell::WorkcellConfig, seed: u64, out: &Path) -> Result<Option<(PathBuf, Vec<String>)>> {
     let Some(policy) = ["stage2", "airl-place", "airl-pick", "bc"].iter().map(|p| run.join(p).join("policy.pt")).find(|p| p.is_file()) else { return Ok(None) };
     let (net, layout) = crate::load_policy_file(&policy, None)?;
     let d = layout.dim() as i64;
     let who = policy.parent().and_then(|p| p.file_name()).map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     let mut paths = Vec::new();
     for s in seed..seed + TRAJECTORY_EPISODES {
-        let (trace, info) = pnp_actor::trace::trace_expert_episode(cfg.clone(), s)?;
+        let (trace, info) = pnp_workcell::trace::trace_expert_episode(cfg.clone(), s)?;
         paths.push(trajectories::Path3 { who: "expert".into(), seed: s, trace, info });
-        let (trace, info) = pnp_actor::trace::trace_episode(cfg.clone(), s, &who, |_, obs, _| crate::policy_mean(&net, obs, d))?;
+        let (trace, info) = pnp_workcell::trace::trace_episode(cfg.clone(), s, &who, |_, obs, _| crate::policy_mean(&net, obs, d))?;
         paths.push(trajectories::Path3 { who: who.clone(), seed: s, trace, info });
     }
     let png = out.join("trajectories.png");
@@ -237,7 +237,7 @@ fn markdown(run: &Path, spec: &Value, eval: &Value, curves: &Curves) -> Result<S
 }
 
 fn draw_curves(curves: &Curves, path: &Path) -> Result<()> {
-    pnp_actor::render::register_embedded_font().map_err(|e| anyhow::anyhow!("{e}"))?;
+    pnp_workcell::render::register_embedded_font().map_err(|e| anyhow::anyhow!("{e}"))?;
     let phases: Vec<&str> = TRAINING_PHASES.iter().copied().filter(|p| curves.contains_key(&format!("{p}/success_rate"))).collect();
     if phases.is_empty() {
         bail!("logs/scalars.csv has no training phase's scalars to draw");

@@ -2,8 +2,8 @@
 //! demonstrations gives a policy that picks, on evaluation seeds disjoint from the
 //! demonstrations' seeds. Fixed seeds; nothing is timed.
 
-use pnp_actor::config::WorkcellConfig;
-use pnp_actor::demos::{record, DemoNoise};
+use pnp_workcell::config::WorkcellConfig;
+use pnp_workcell::demos::{record, DemoNoise};
 use pnp_common::dataset::DemoPhase;
 use pnp_learner::bc::{clone_policy, BcConfig, BcData};
 
@@ -11,7 +11,7 @@ fn cloned_policy(layout: &str, episodes: u64, steps: usize) -> (pnp_learner::Ppo
     tch::set_num_threads(1);
     let mut cfg = WorkcellConfig::scenario("smooth").unwrap();
     cfg.task.obs_layout = layout.into();
-    cfg.motion.action_mode = pnp_actor::config::ActionMode::Delta;
+    cfg.motion.action_mode = pnp_workcell::config::ActionMode::Delta;
     let noise = DemoNoise::default();
     let mut data = BcData::default();
     // Demonstration seeds 1000.. (pick) and 2000.. (place); evaluation uses 1..
@@ -26,8 +26,8 @@ fn cloned_policy(layout: &str, episodes: u64, steps: usize) -> (pnp_learner::Ppo
     (ppo, cfg)
 }
 
-fn evaluate(ppo: &pnp_learner::Ppo, cfg: WorkcellConfig, episodes: u64) -> pnp_actor::eval::EvalReport {
-    pnp_actor::eval::evaluate_policy(cfg, "bc", episodes, 1, |obs| ppo.act_deterministic(obs), |_, _| {}).unwrap()
+fn evaluate(ppo: &pnp_learner::Ppo, cfg: WorkcellConfig, episodes: u64) -> pnp_workcell::eval::EvalReport {
+    pnp_workcell::eval::evaluate_policy(cfg, "bc", episodes, 1, |obs| ppo.act_deterministic(obs), |_, _| {}).unwrap()
 }
 
 #[test]

@@ -552,7 +552,7 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_saved_is_touched() {
     assert!(status.message().contains("0123456789abcdef"), "{}", status.message());
 
     // NaN, another layout and an oversized message in chunks: each refused with its kind.
-    let layout = pnp_actor::task::obs::layout("thesis+target").unwrap();
+    let layout = pnp_workcell::task::obs::layout("thesis+target").unwrap();
     let hash = pnp_proto::LayoutHash::from_hex(&layout.hash()).unwrap();
     let spec = pnp_transport::StreamSpec::new(hash, layout.dim() as u16, 5);
     let opts = pnp_transport::grpc::GrpcOptions { token: Some(c.token.clone()), ..Default::default() };

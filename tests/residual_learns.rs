@@ -2,7 +2,7 @@
 //! and actor processes, iceoryx2 between them): a residual policy over the blind expert, trained
 //! in stage 2 on worn pallets, seats more pallets than the expert on the same evaluation
 //! episodes. The known answer: pressing the pallet about 2 cm into its seat before the release
-//! seats about 95% of worn pallets where the expert seats about 75% (`actor/examples/seat_probe.rs`,
+//! seats about 95% of worn pallets where the expert seats about 75% (`workcell/examples/seat_probe.rs`,
 //! docs/results.md). The main job's settings without AIRL, which does not change the seat
 //! (docs/results.md, the ablation); fixed seeds, one actor, so the numbers are the same on every
 //! run.

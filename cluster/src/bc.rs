@@ -1,9 +1,9 @@
 //! The `bc` phase's whole procedure, shared by the learner and `pnp bc`: behaviour cloning on the
 //! demonstrations (`pnp_learner::bc`), then DAgger rounds in the bc scenario
-//! (`pnp_actor::dagger`), each adding the states the clone visited, labelled by the expert.
+//! (`pnp_workcell::dagger`), each adding the states the clone visited, labelled by the expert.
 //! The rollouts run in this process: a few dozen episodes, a fraction of the phase's time.
 
-use pnp_actor::config::WorkcellConfig;
+use pnp_workcell::config::WorkcellConfig;
 use pnp_common::runspec::Bc;
 use pnp_learner::bc::{clone_policy, BcConfig, BcData, BcStats};
 use pnp_learner::Ppo;
@@ -42,9 +42,9 @@ pub fn clone_with_dagger(ppo: &mut Ppo, mut data: BcData, spec: &Bc, env: &Workc
     for r in 0..spec.dagger_rounds {
         // Episode seeds 2^40 + r * 2^20 + i: far from the demonstrations' and the evaluation's.
         let ep_seed = seed.wrapping_add((1u64 << 40) + ((r as u64) << 20));
-        let got = pnp_actor::dagger::collect(env.clone(), spec.dagger_episodes, ep_seed, |obs| ppo.act_deterministic(obs))?;
+        let got = pnp_workcell::dagger::collect(env.clone(), spec.dagger_episodes, ep_seed, |obs| ppo.act_deterministic(obs))?;
         data.add_rows(&got.obs, &got.expert_acts);
-        rounds.push(DaggerRound { episodes: got.episodes, picked: got.picked, seated: got.seated, labelled_states: got.expert_acts.len() / pnp_actor::task::ACT_DIM });
+        rounds.push(DaggerRound { episodes: got.episodes, picked: got.picked, seated: got.seated, labelled_states: got.expert_acts.len() / pnp_workcell::task::ACT_DIM });
         tracing::info!(round = r + 1, picked = got.picked, seated = got.seated, episodes = got.episodes, data = data.len(), "dagger round");
         last_fit = clone_policy(ppo, &data, &cfg(spec.dagger_gradient_steps), seed.wrapping_add(r as u64 + 1))?;
         progress(r + 1);

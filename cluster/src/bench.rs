@@ -131,7 +131,7 @@ fn cores() -> f64 {
 
 pub fn bench_cluster(opts: &BenchClusterOpts) -> anyhow::Result<Value> {
     let exe = std::env::current_exe()?;
-    let raw = pnp_actor::bench::bench_env("smooth", 6000, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let raw = pnp_workcell::bench::bench_env("smooth", 6000, 1).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut rows = Vec::new();
     for transport in &opts.transports {
         for &n in &opts.actors {

@@ -279,7 +279,7 @@ pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str, disc_de
         };
         let stop = Arc::new(AtomicBool::new(false));
         let s = Arc::clone(&stop);
-        let t = std::thread::Builder::new().name(format!("pnp-actor-{i}")).spawn(move || crate::actor::run(&opts, &s))?;
+        let t = std::thread::Builder::new().name(format!("pnp-workcell-{i}")).spawn(move || crate::actor::run(&opts, &s))?;
         cluster.actors.push((stop, t));
     }
     let t0 = Instant::now();

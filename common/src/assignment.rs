@@ -16,7 +16,7 @@ pub struct Assignment {
     /// The observation layout's name and hash (the actor rebuilds the layout and checks the hash).
     pub layout: String,
     pub layout_hash: String,
-    /// The workcell config (`pnp_actor::config::WorkcellConfig` as JSON), episode mode included.
+    /// The workcell config (`pnp_workcell::config::WorkcellConfig` as JSON), episode mode included.
     pub env_config: serde_json::Value,
     pub work: Work,
 }

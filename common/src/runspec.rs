@@ -143,7 +143,7 @@ fn all_phases() -> Vec<Phase> {
 // ---------------------------------------------------------------------------------------------
 // Sections
 
-/// The observation layouts of the actor's presets (`pnp_actor::task::obs`).
+/// The observation layouts of the actor's presets (`pnp_workcell::task::obs`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum ObsLayoutName {
     /// The 8 values of thesis eq. 3.1.
@@ -382,7 +382,7 @@ pub struct Demos {
     /// Place episodes recorded.
     pub place_episodes: usize,
     /// What of the demonstrator's noise this spec sets (`[demos.noise]`); the rest is thesis
-    /// 4.1.1's defaults (`pnp_actor::demos::DemoNoise`).
+    /// 4.1.1's defaults (`pnp_workcell::demos::DemoNoise`).
     pub noise: DemoNoiseSpec,
 }
 

@@ -7,10 +7,10 @@
 //! in the same process.
 
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
-use pnp_actor::config::{EpisodeMode, WorkcellConfig};
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions, StepInfo, VecEnv, obs};
-use pnp_actor::CellError;
+use pnp_workcell::config::{EpisodeMode, WorkcellConfig};
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions, StepInfo, VecEnv, obs};
+use pnp_workcell::CellError;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -193,7 +193,7 @@ impl Cell {
     }
 }
 
-/// K workcells stepped together with same-step autoreset (`pnp_actor::task::VecEnv`): episode j
+/// K workcells stepped together with same-step autoreset (`pnp_workcell::task::VecEnv`): episode j
 /// of workcell i runs with seed `seed + i + K * j`.
 #[pyclass(module = "pnp_gym._core")]
 struct VecCell {

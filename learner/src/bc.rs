@@ -2,7 +2,7 @@
 //!
 //! The policy's mean mu(s) is regressed on the demonstrators' actions by mean squared error, pick
 //! and place demonstrations together, so one policy does the whole task. The demonstrations are
-//! noisy in every action dimension (`pnp_actor::demos::DemoNoise`), and the noise has zero mean,
+//! noisy in every action dimension (`pnp_workcell::demos::DemoNoise`), and the noise has zero mean,
 //! so the regression recovers the expert's action while the data covers the states around its
 //! path. Then `log_std` is set per action dimension: given, or the log of the clone's residual
 //! standard deviation (what the clone cannot explain is what PPO should explore). The value net

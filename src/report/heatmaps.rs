@@ -9,9 +9,9 @@ use anyhow::{Context, Result};
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 
-use pnp_actor::config::WorkcellConfig;
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{PnpEnv, ResetOptions};
+use pnp_workcell::config::WorkcellConfig;
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{PnpEnv, ResetOptions};
 use pnp_common::ObsLayout;
 use pnp_common::nets::RewardNet;
 
@@ -32,14 +32,14 @@ pub fn reference_states(cfg: &WorkcellConfig, seed: u64) -> Result<(PnpEnv, PnpE
     let mut start = PnpEnv::new(cfg.clone())?;
     start.reset(seed, ResetOptions::default())?;
     let mut drive = cfg.clone();
-    pnp_actor::eval::expert_drive(&mut drive);
+    pnp_workcell::eval::expert_drive(&mut drive);
     let mut holding = PnpEnv::new(drive)?;
     holding.reset(seed, ResetOptions::default())?;
     let mut expert = Expert::new(ExpertConfig::default());
     expert.reset(&holding);
     let mut obs = vec![0f32; holding.obs_dim()];
     for _ in 0..cfg.timing.horizon_steps {
-        if holding.info().stage == 1 && holding.cell().grip_state() == pnp_actor::cell::GripState::Holding {
+        if holding.info().stage == 1 && holding.cell().grip_state() == pnp_workcell::cell::GripState::Holding {
             return Ok((start, holding));
         }
         let a = expert.act(&holding);
@@ -67,7 +67,7 @@ fn grid_values(panel: &RewardPanel, layout: &ObsLayout, axes: (usize, usize), ra
     }
     let n = (GRID * GRID) as i64;
     let o = tch::Tensor::from_slice(&obs).view([n, d as i64]);
-    let a = tch::Tensor::zeros([n, pnp_actor::task::ACT_DIM as i64], (tch::Kind::Float, tch::Device::Cpu));
+    let a = tch::Tensor::zeros([n, pnp_workcell::task::ACT_DIM as i64], (tch::Kind::Float, tch::Device::Cpu));
     let g = tch::no_grad(|| panel.net.g(&o, &a));
     Vec::<f32>::try_from(g.flatten(0, -1)).expect("f32 rewards").into_iter().map(f64::from).collect()
 }
@@ -128,7 +128,7 @@ pub fn draw_heatmaps(panels: &[RewardPanel], layout: &ObsLayout, path: &Path) ->
                 panel.title,
                 stage,
                 s.active,
-                panel.env.cell().grip_state() == pnp_actor::cell::GripState::Holding,
+                panel.env.cell().grip_state() == pnp_workcell::cell::GripState::Holding,
                 pick.x,
                 pick.y,
                 pick.z,

@@ -6,8 +6,8 @@ use std::path::Path;
 use anyhow::Result;
 use plotters::prelude::*;
 
-use pnp_actor::render::RenderTrace;
-use pnp_actor::task::StepInfo;
+use pnp_workcell::render::RenderTrace;
+use pnp_workcell::task::StepInfo;
 
 /// One episode of one policy.
 pub struct Path3 {

@@ -209,12 +209,12 @@ fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, nee
 /// reachable (same host or IPC namespace) and `use_shm` (it has not failed to deliver weights,
 /// [`ShmHealth`]), gRPC otherwise.
 fn connect(opts: &ActorOptions, reg: &pnp_proto::v1::RegisterResponse, asg: &Assignment, use_shm: bool) -> anyhow::Result<Box<dyn ActorEnd>> {
-    let layout = pnp_actor::task::obs::layout(&asg.layout).with_context(|| format!("unknown observation layout `{}`", asg.layout))?;
+    let layout = pnp_workcell::task::obs::layout(&asg.layout).with_context(|| format!("unknown observation layout `{}`", asg.layout))?;
     if layout.hash() != asg.layout_hash {
         bail!("observation layout `{}` hashes to {} here, the learner has {}: the feature lists differ", asg.layout, layout.hash(), asg.layout_hash);
     }
     let hash = LayoutHash::from_hex(&asg.layout_hash).map_err(|e| anyhow::anyhow!("layout hash: {e:?}"))?;
-    let spec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
+    let spec = StreamSpec::new(hash, layout.dim() as u16, pnp_workcell::task::ACT_DIM as u16);
     if !use_shm {
         tracing::info!(namespace = %reg.shm_namespace, "sending over gRPC: iceoryx2 did not deliver weights here");
     } else if opts.transport != TransportChoice::Grpc && !reg.shm_namespace.is_empty() {

@@ -22,7 +22,7 @@ pub struct Session {
 impl Session {
     /// A lazily connecting client of the learner at `url` (`http://host:port`).
     pub fn new(url: &str, token: Option<String>, tls: Option<tonic::transport::ClientTlsConfig>) -> anyhow::Result<Session> {
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("pnp-actor-rpc").enable_all().build()?;
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).thread_name("pnp-workcell-rpc").enable_all().build()?;
         let mut endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| anyhow::anyhow!("learner address `{url}`: {e}"))?;
         if let Some(tls) = tls {
             endpoint = endpoint.tls_config(tls)?;

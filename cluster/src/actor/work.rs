@@ -6,10 +6,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use pnp_actor::config::WorkcellConfig;
-use pnp_actor::demos::{DemoNoise, DemoRecorder};
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{EpisodeEnd, EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome, ACT_DIM};
+use pnp_workcell::config::WorkcellConfig;
+use pnp_workcell::demos::{DemoNoise, DemoRecorder};
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{EpisodeEnd, EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome, ACT_DIM};
 use pnp_common::action;
 use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
 use pnp_common::rng::LearnerRng;
@@ -78,7 +78,7 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
             let expert_cfg = if *policy == EvalPolicy::SensingExpert { ExpertConfig::sensing_for_layout(&cfg.task.obs_layout) } else { ExpertConfig::default() };
             let mut cfg = cfg;
             if *policy != EvalPolicy::Learned {
-                pnp_actor::eval::expert_drive(&mut cfg);
+                pnp_workcell::eval::expert_drive(&mut cfg);
             }
             let mut env = PnpEnv::new(cfg)?;
             let mut expert = Expert::new(expert_cfg);
@@ -270,7 +270,7 @@ fn newest_policy(ctx: &Ctx, end: &mut dyn ActorEnd, have: u64) -> anyhow::Result
 }
 
 fn load(ctx: &Ctx, w: &pnp_transport::ReceivedWeights) -> anyhow::Result<Policy> {
-    let layout = pnp_actor::task::obs::layout(&ctx.asg.layout).context("layout")?;
+    let layout = pnp_workcell::task::obs::layout(&ctx.asg.layout).context("layout")?;
     ctx.counters.policy_version.store(w.version, Ordering::Relaxed);
     Policy::from_weights(w, &layout)
 }

@@ -129,7 +129,7 @@ fn run_pb(store: &RunStore, r: &RunRecord) -> Result<pb::Run, Status> {
     let phases = store.registry.phases(&r.id).map_err(internal)?;
     let num = |p: &pnp_learner::registry::PhaseRecord, k: &str| p.metrics.as_ref().and_then(|m| m.get(k)?.as_u64()).unwrap_or(0);
     let current = phases.iter().find(|p| p.status == PhaseStatus::Running).map(|p| p.phase.as_str().to_string()).unwrap_or_default();
-    let layout = pnp_actor::task::obs::layout(&r.spec.layout_name()).map(|l| l.hash()).unwrap_or_default();
+    let layout = pnp_workcell::task::obs::layout(&r.spec.layout_name()).map(|l| l.hash()).unwrap_or_default();
     Ok(pb::Run {
         run_id: r.id.clone(),
         name: r.name.clone(),

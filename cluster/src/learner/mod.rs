@@ -174,13 +174,13 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
 
 #[allow(clippy::too_many_arguments)]
 fn execute(opts: &LearnerOptions, store: &RunStore, run_id: &str, spec: &RunSpec, actors: &Arc<Actors>, progress: &Progress, metrics: &LearnerMetrics, stop: &AtomicBool) -> anyhow::Result<()> {
-    let layout = pnp_actor::task::obs::layout(&spec.layout_name()).context("observation layout")?;
+    let layout = pnp_workcell::task::obs::layout(&spec.layout_name()).context("observation layout")?;
     let device = match opts.device {
         Some(d) => d.open().context("pnp learner --device")?,
         None => spec.cluster.learner_device.open().context("the run's cluster.learner_device")?,
     };
     let hash = LayoutHash::from_hex(&layout.hash()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let mut sspec = StreamSpec::new(hash, layout.dim() as u16, pnp_actor::task::ACT_DIM as u16);
+    let mut sspec = StreamSpec::new(hash, layout.dim() as u16, pnp_workcell::task::ACT_DIM as u16);
     sspec.send_timeout = Duration::from_secs(120);
     let tls = match &opts.tls {
         Some((cert, key)) => Some(crate::token::server_tls(cert, key)?),

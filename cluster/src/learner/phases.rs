@@ -17,11 +17,11 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use pnp_actor::config::{EpisodeMode, WorkcellConfig};
-use pnp_actor::demos::{DemoNoise, DemoRecorder};
-use pnp_actor::eval::{EvalReport, Tally};
-use pnp_actor::task::obs;
-use pnp_actor::task::{StepInfo, ACT_DIM};
+use pnp_workcell::config::{EpisodeMode, WorkcellConfig};
+use pnp_workcell::demos::{DemoNoise, DemoRecorder};
+use pnp_workcell::eval::{EvalReport, Tally};
+use pnp_workcell::task::obs;
+use pnp_workcell::task::{StepInfo, ACT_DIM};
 use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
 use pnp_common::dataset::{DemoDataset, DemoPhase, Episode, Outcome};
 use pnp_common::runspec::{Phase, RunSpec, SyncMode};
@@ -866,7 +866,7 @@ fn episode_info(c: &RolloutChunk, features: &obs::Features, dt_s: f64) -> StepIn
     }
     let jerk_terms = path.len().saturating_sub(3) as u32;
     StepInfo {
-        jerk_sum_m_s3: pnp_actor::task::filter::jerk(&path, dt_s) * jerk_terms as f64,
+        jerk_sum_m_s3: pnp_workcell::task::filter::jerk(&path, dt_s) * jerk_terms as f64,
         jerk_terms,
         picked: last.has(StepFlags::PICKED),
         placed: last.has(StepFlags::PLACED),

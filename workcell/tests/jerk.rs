@@ -2,9 +2,9 @@
 //! the workcell's own figure, the one the cluster's evaluation recovers from the observations,
 //! and what the filter does to a jittery policy.
 
-use pnp_actor::WorkcellConfig;
-use pnp_actor::config::ActionMode;
-use pnp_actor::task::{ACT_DIM, PnpEnv, ResetOptions, filter, obs};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::config::ActionMode;
+use pnp_workcell::task::{ACT_DIM, PnpEnv, ResetOptions, filter, obs};
 use rand::{Rng, SeedableRng};
 
 /// Runs one episode of a jittery delta-mode policy (uniform in [-1, 1]) and returns the env's

@@ -1,9 +1,9 @@
 //! The grip command's hysteresis (`motion.grip_hysteresis`): between the thresholds the last
 //! command holds, so noise on g no longer lets go of a carried pallet.
 
-use pnp_actor::WorkcellConfig;
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 

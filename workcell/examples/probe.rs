@@ -1,6 +1,6 @@
-use pnp_actor::WorkcellConfig;
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{PnpEnv, ResetOptions};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{PnpEnv, ResetOptions};
 
 fn main() {
     let scenario = std::env::args().nth(1).unwrap_or("smooth".into());
@@ -28,7 +28,7 @@ fn main() {
                 let st = env.cell().finger_strokes();
                 let p = env.cell().pallet_pose(env.info().active).translation.vector;
                 let f = env.cell().flange_pose().translation.vector;
-                println!("   t={:.2} strokes {:.4?} grip {:?} pallet z {:.4} flange z {:.4} tilt {:.4}", env.cell().time_s(), st, env.cell().grip_state(), p.z, f.z, pnp_actor::robot::tool_tilt_rad(&env.cell().flange_pose()));
+                println!("   t={:.2} strokes {:.4?} grip {:?} pallet z {:.4} flange z {:.4} tilt {:.4}", env.cell().time_s(), st, env.cell().grip_state(), p.z, f.z, pnp_workcell::robot::tool_tilt_rad(&env.cell().flange_pose()));
             }
             steps += 1;
             if out.terminated || out.truncated {

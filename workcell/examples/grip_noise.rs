@@ -2,11 +2,11 @@
 //! grip"): the expert carries from a place start with N(0, sigma^2) added to its g, and we count
 //! the pallets it places, for raw g (h = 0) and h = 0.5.
 //!
-//! `cargo run --release -p pnp-actor --example grip_noise -- [episodes]`
+//! `cargo run --release -p pnp-workcell --example grip_noise -- [episodes]`
 
-use pnp_actor::WorkcellConfig;
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 
@@ -19,7 +19,7 @@ fn main() {
             .iter()
             .map(|&h| {
                 let n = places(h, sigma, episodes);
-                let [lo, hi] = pnp_actor::eval::wilson_95(n, episodes);
+                let [lo, hi] = pnp_workcell::eval::wilson_95(n, episodes);
                 format!("{:.1}% [{:.1}, {:.1}]", 100.0 * n as f64 / episodes as f64, 100.0 * lo, 100.0 * hi)
             })
             .collect();

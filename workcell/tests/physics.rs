@@ -2,11 +2,11 @@
 //! show"). Run in release: debug rapier is ~150x slower.
 
 use nalgebra::Vector3;
-use pnp_actor::WorkcellConfig;
-use pnp_actor::cell::{ResetSpec, StartState, Workcell, layout, pallet};
-use pnp_actor::config::WearConfig;
-use pnp_actor::expert::{Expert, ExpertConfig};
-use pnp_actor::task::{PnpEnv, ResetOptions};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::cell::{ResetSpec, StartState, Workcell, layout, pallet};
+use pnp_workcell::config::WearConfig;
+use pnp_workcell::expert::{Expert, ExpertConfig};
+use pnp_workcell::task::{PnpEnv, ResetOptions};
 use rand::SeedableRng;
 
 fn quiet_reset(cfg: &WorkcellConfig, active: u32) -> ResetSpec {
@@ -114,7 +114,7 @@ fn the_open_gripper_driven_into_an_empty_stand_registers_a_collision() {
         collided |= c.robot_collision;
         max_force = max_force.max(c.forbidden_force_n);
     }
-    assert_eq!(cell.grip_state(), pnp_actor::cell::GripState::Open);
+    assert_eq!(cell.grip_state(), pnp_workcell::cell::GripState::Open);
     assert!(collided, "the gripper went into the place stand's tray unnoticed");
     assert!(max_force > 1.0, "contact force {max_force} N");
 }
@@ -155,7 +155,7 @@ fn a_failed_grip_parks_its_fingers_in_free_space_and_unparks_on_contact() {
         cell.step(10);
     }
     assert!(!cell.fingers_parked());
-    assert_eq!(cell.grip_state(), pnp_actor::cell::GripState::Open);
+    assert_eq!(cell.grip_state(), pnp_workcell::cell::GripState::Open);
 }
 
 #[test]

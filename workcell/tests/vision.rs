@@ -1,12 +1,12 @@
 //! The stack camera (the `vision` layout's sensor) and the rules that read it: the camera expert,
 //! and the sensing expert as the residual base.
 
-use pnp_actor::WorkcellConfig;
-use pnp_actor::cell::layout;
-use pnp_actor::config::{ActionMode, ResidualBase};
-use pnp_actor::eval::{evaluate_expert_with, evaluate_policy};
-use pnp_actor::expert::ExpertConfig;
-use pnp_actor::task::{ACT_DIM, PnpEnv, ResetOptions};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::cell::layout;
+use pnp_workcell::config::{ActionMode, ResidualBase};
+use pnp_workcell::eval::{evaluate_expert_with, evaluate_policy};
+use pnp_workcell::expert::ExpertConfig;
+use pnp_workcell::task::{ACT_DIM, PnpEnv, ResetOptions};
 
 /// Pose noise past the fingers' capture range (harsh has 15 mm), so that the blind pick misses
 /// often and the camera's worth shows in a few episodes.

@@ -1,10 +1,10 @@
 //! Residual action mode: the blind expert runs inside the environment and the policy's x, y, z,
 //! phi shift its command by a bounded amount.
 
-use pnp_actor::WorkcellConfig;
-use pnp_actor::config::ActionMode;
-use pnp_actor::eval::{evaluate_expert, evaluate_policy};
-use pnp_actor::task::{ACT_DIM, PnpEnv, ResetOptions};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::config::ActionMode;
+use pnp_workcell::eval::{evaluate_expert, evaluate_policy};
+use pnp_workcell::task::{ACT_DIM, PnpEnv, ResetOptions};
 use rand::{Rng, SeedableRng};
 
 fn residual(scenario: &str) -> WorkcellConfig {
@@ -46,7 +46,7 @@ fn the_correction_is_bounded_and_the_grip_is_the_experts() {
             *x = if big { rng.random_range(-3.0..3.0) } else { rng.random_range(-0.05..0.05) };
         }
         let (target, phi, close) = env.denormalize(&a).unwrap();
-        if env.cell().grip_state() != pnp_actor::cell::GripState::Holding {
+        if env.cell().grip_state() != pnp_workcell::cell::GripState::Holding {
             // `residual_while_holding` (the default): the pick is the expert's alone.
             assert_eq!((target, phi), (base, base_phi), "no correction before the grip");
         }
@@ -82,7 +82,7 @@ fn with_the_filter_the_ignored_correction_does_not_leak() {
         env.reset(4, ResetOptions::default()).unwrap();
         let mut path = Vec::new();
         while !env.done() {
-            let holding = env.cell().grip_state() == pnp_actor::cell::GripState::Holding;
+            let holding = env.cell().grip_state() == pnp_workcell::cell::GripState::Holding;
             let mut a = [0f32; ACT_DIM];
             if !holding && flail {
                 for x in &mut a {

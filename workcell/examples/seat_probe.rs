@@ -1,10 +1,10 @@
 //! Hand-made residuals while carrying (residual mode, the default `residual_while_holding`): does
 //! any fixed correction seat more often than the blind expert? Which is what a learned residual
 //! has to find. Seeds 5000+ (disjoint from every run's).
-//! `cargo run --release -p pnp-actor --example seat_probe -- worn 5000 100`
-use pnp_actor::WorkcellConfig;
-use pnp_actor::config::ActionMode;
-use pnp_actor::eval::evaluate_policy;
+//! `cargo run --release -p pnp-workcell --example seat_probe -- worn 5000 100`
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::config::ActionMode;
+use pnp_workcell::eval::evaluate_policy;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

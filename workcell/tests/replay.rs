@@ -8,9 +8,9 @@ use std::collections::HashMap;
 
 use gltf::animation::util::ReadOutputs;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
-use pnp_actor::WorkcellConfig;
-use pnp_actor::glb;
-use pnp_actor::replay::{self, BodyKind, GripPhase};
+use pnp_workcell::WorkcellConfig;
+use pnp_workcell::glb;
+use pnp_workcell::replay::{self, BodyKind, GripPhase};
 
 /// Per node: the translations, rotations and scales of the file's animation, keyframe by keyframe.
 #[derive(Default)]
@@ -29,7 +29,7 @@ fn iso(t: [f32; 3], r: [f32; 4]) -> Isometry3<f64> {
 fn an_expert_episode_replays_as_gltf_with_one_keyframe_per_step() {
     let cfg = WorkcellConfig::scenario("worn").unwrap();
     let n_pallets = cfg.layout.pallet_count as usize;
-    let (trace, info) = pnp_actor::trace::trace_expert_episode(cfg, 3).unwrap();
+    let (trace, info) = pnp_workcell::trace::trace_expert_episode(cfg, 3).unwrap();
     let steps = trace.steps.len();
     assert!(info.placed, "the expert places in this episode");
     assert_eq!(steps, info.episode_steps as usize);
@@ -164,7 +164,7 @@ fn an_expert_episode_replays_as_gltf_with_one_keyframe_per_step() {
 #[test]
 fn a_trace_without_a_replay_is_refused() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();
-    let (mut trace, _) = pnp_actor::trace::trace_expert_episode(cfg, 1).unwrap();
+    let (mut trace, _) = pnp_workcell::trace::trace_expert_episode(cfg, 1).unwrap();
     trace.replay.steps.pop();
     let e = glb::glb_bytes(&trace).unwrap_err().to_string();
     assert!(e.contains("steps"), "{e}");
