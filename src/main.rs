@@ -554,7 +554,7 @@ fn run(cli: Cli) -> Result<()> {
             let layout = meta.layout.clone();
             let env: WorkcellConfig = serde_json::from_value(meta.scenario_config.clone()).context("the demonstrations' workcell config")?;
             let spec = pnp_common::runspec::small_run_spec();
-            let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), layout.dim(), pnp_workcell::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
+            let mut ppo = pnp_learner::Ppo::new(pnp_learner::spec::ppo_config(&spec), layout.dim(), pnp_workcell::task::ACT_DIM, seed, 0, tch::Device::Cpu)?;
             let bc = pnp_common::runspec::Bc { gradient_steps: steps, dagger_rounds, dagger_episodes, dagger_gradient_steps: dagger_steps, ..Default::default() };
             let t0 = std::time::Instant::now();
             let report = pnp_cluster::bc::clone_with_dagger(&mut ppo, data, &bc, &env, seed, |r| eprintln!("bc: fit {r} done after {:.0} s", t0.elapsed().as_secs_f64()))?;
@@ -634,7 +634,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench { what: BenchWhat::Learner { threads, no_reference, device, json } } => {
             let opts = pnp_learner::bench::BenchOpts { threads: Some(threads), with_reference: !no_reference, device, ..Default::default() };
-            let v = pnp_discriminator::bench::bench_learner(&opts)?;
+            let v = pnp_cluster::bench_learner::bench_learner(&opts)?;
             if json {
                 println!("{}", serde_json::to_string(&v)?);
             } else {

@@ -221,7 +221,7 @@ pub fn discriminator(a: DiscArgs) -> Result<()> {
     let token = token::load(a.common.token_file.as_deref())?;
     token::check_bind(&a.listen, &token, "discriminator service")?;
     let stop = stop_flag()?;
-    let server = pnp_discriminator::service::DiscServer::start(pnp_discriminator::service::DiscServerOptions {
+    let server = pnp_cluster::discriminator::DiscServer::start(pnp_cluster::discriminator::DiscServerOptions {
         listen: a.listen,
         state_dir: a.state,
         token,

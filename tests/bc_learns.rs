@@ -20,7 +20,7 @@ fn cloned_policy(layout: &str, episodes: u64, steps: usize) -> (pnp_learner::Ppo
         data.add(&ds);
     }
     let spec = pnp_common::runspec::small_run_spec();
-    let mut ppo = pnp_learner::Ppo::new(pnp_learner::registry::ppo_config(&spec), data.obs_dim, 5, 7, 0, tch::Device::Cpu).unwrap();
+    let mut ppo = pnp_learner::Ppo::new(pnp_learner::spec::ppo_config(&spec), data.obs_dim, 5, 7, 0, tch::Device::Cpu).unwrap();
     let stats = clone_policy(&mut ppo, &data, &BcConfig { gradient_steps: steps, ..Default::default() }, 7).unwrap();
     assert!(stats.validation_mse.iter().all(|m| m.is_finite()), "{stats:?}");
     (ppo, cfg)

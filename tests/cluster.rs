@@ -262,7 +262,7 @@ fn verify_artifacts(runs: &Path, run: &str) -> Vec<(String, String)> {
 }
 
 fn verify(runs: &Path, run: &str, registry_too: bool) -> Vec<(String, String)> {
-    let store = pnp_learner::registry::RunStore::open(runs).unwrap();
+    let store = pnp_cluster::registry::RunStore::open(runs).unwrap();
     let entries = store.artifacts.verify(run).expect("every artifact verifies");
     if registry_too {
         for e in &entries {
@@ -442,7 +442,7 @@ fn a_killed_learner_resumes_from_its_checkpoint_and_loses_nothing() {
         assert!(after.iter().any(|(n, s)| n == name && s == sha), "{name} changed or vanished after the resume");
     }
     assert!(c.log("learner").contains("resuming from checkpoint"), "{}", c.logs());
-    let store = pnp_learner::registry::RunStore::open(c.runs()).unwrap();
+    let store = pnp_cluster::registry::RunStore::open(c.runs()).unwrap();
     assert_eq!(store.registry.run(&run.run_id).unwrap().attempts, 2);
     assert!(at_kill >= 4);
 }
@@ -460,7 +460,7 @@ fn a_damaged_newest_checkpoint_is_set_aside_and_the_run_resumes_from_the_one_bef
     // Checkpoints every 2 updates: at 6, there are at least two.
     c.wait_for(&run.run_id, 120, "six updates", |_| c.updates(&run.run_id) >= 6);
     kill9(c.learner.as_mut().unwrap());
-    let store = pnp_learner::registry::RunStore::open(c.runs()).unwrap();
+    let store = pnp_cluster::registry::RunStore::open(c.runs()).unwrap();
     let manifest = store.artifacts.manifest(&run.run_id).unwrap();
     let ckpts: Vec<String> = manifest.entries().into_iter().map(|e| e.name).filter(|n| n.starts_with("airl-pick/ppo-")).collect();
     assert!(ckpts.len() >= 2, "{ckpts:?}");

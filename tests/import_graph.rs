@@ -1,4 +1,5 @@
-//! No import circles between the modules of any crate of the workspace (issue 10).
+//! No import circles between the modules of any crate of the workspace, and the crate layers of
+//! `docs/architecture.md` as the manifests have them (issue 10).
 //!
 //! Each source file is parsed with `syn`; every path that names a module of its own crate
 //! (`crate::…`, `super::…`, `self::…`, and a child module named in a `use`) is an edge from the
@@ -245,4 +246,31 @@ fn the_checker_finds_a_planted_circle_and_ignores_facades() {
     // Without the way back there is no circle.
     write("config.rs", "pub struct Bad;\n");
     assert!(circles(&import_graph(&modules(&src))).is_empty());
+}
+
+/// The workspace crates a manifest's `[dependencies]` names (its dev-dependencies may name more:
+/// a parity test may use a sibling as its reference).
+fn workspace_dependencies(dir: &Path) -> BTreeSet<String> {
+    let path = dir.join("Cargo.toml");
+    let manifest: toml::Table = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).parse().expect("valid TOML");
+    let deps = manifest.get("dependencies").and_then(|d| d.as_table()).cloned().unwrap_or_default();
+    deps.keys().filter(|k| k.starts_with("pnp-")).cloned().collect()
+}
+
+/// The algorithm crates are siblings over the shared ones: PPO and AIRL take data and return
+/// stats, and what uses both, or a host, is the service layer's (`cluster/`, decision 040).
+#[test]
+fn the_algorithm_crates_and_the_cell_depend_only_on_shared_crates() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let shared: BTreeSet<&str> = ["pnp-common", "pnp-proto", "pnp-transport", "pnp-telemetry"].into();
+    let mut problems = Vec::new();
+    for dir in ["learner", "discriminator", "workcell"] {
+        for dep in workspace_dependencies(&root.join(dir)) {
+            if !shared.contains(dep.as_str()) {
+                problems.push(format!("{dir}/Cargo.toml depends on {dep}"));
+            }
+        }
+    }
+    assert!(workspace_dependencies(&root.join("cluster")).contains("pnp-discriminator"), "the check reads the manifests it means to");
+    assert!(problems.is_empty(), "an algorithm crate depends on more than the shared crates:\n  {}", problems.join("\n  "));
 }

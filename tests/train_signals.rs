@@ -94,8 +94,8 @@ fn interrupt_mid_run(signal: &str, spec_text: &str) -> (tempfile::TempDir, std::
     assert!(stderr.contains("ended `stopped` in phase airl-pick") && stderr.contains("every process of the cluster has stopped"), "{stderr}");
     assert!(stderr.contains("--resume 000001-"), "the terminal says how to go on: {stderr}");
     // The registry holds the run as stopped, not failed.
-    let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
-    let run = store.registry.runs_with_status(&[pnp_learner::registry::RunStatus::Stopped]).unwrap();
+    let store = pnp_cluster::registry::RunStore::open(&runs).unwrap();
+    let run = store.registry.runs_with_status(&[pnp_cluster::registry::RunStatus::Stopped]).unwrap();
     assert_eq!(run.len(), 1, "one stopped run: {stdout}\n{stderr}");
     // No orphans: nothing of the cluster is left running.
     let left = processes_naming(&runs);
@@ -140,7 +140,7 @@ fn a_rerun_after_an_interruption_resumes_the_run_and_says_so() {
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("resuming run 000001-long (stopped, in phase airl-pick"), "{stdout}");
     assert!(stdout.contains("run 000001-long completed"), "{stdout}");
-    let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
+    let store = pnp_cluster::registry::RunStore::open(&runs).unwrap();
     let all = store.registry.list_runs().unwrap();
     assert_eq!(all.len(), 1, "no second run: {:?}", all.iter().map(|r| &r.id).collect::<Vec<_>>());
     assert_eq!(all[0].attempts, 2);
@@ -184,7 +184,7 @@ fn a_killed_learner_is_restarted_and_the_job_finishes() {
     assert!(exit.success(), "the job finishes: {stdout}\n{stderr}");
     assert!(stdout.contains("learner exited") && stdout.contains("restarted it (1 of at most 5 in 10 minutes)"), "{stdout}");
     assert!(stdout.contains("run 000001-long completed"), "{stdout}");
-    let store = pnp_learner::registry::RunStore::open(&runs).unwrap();
+    let store = pnp_cluster::registry::RunStore::open(&runs).unwrap();
     let run = store.registry.run("000001-long").unwrap();
     assert_eq!(run.attempts, 2, "resumed once");
     let pick = store.registry.phase(&run.id, pnp_common::runspec::Phase::AirlPick).unwrap();

@@ -170,7 +170,7 @@ impl Running for Cluster {
 pub struct InProcess {
     pub control_url: String,
     pub token: String,
-    disc: Option<pnp_discriminator::service::DiscServer>,
+    disc: Option<crate::discriminator::DiscServer>,
     learner: Option<(Arc<AtomicBool>, std::thread::JoinHandle<anyhow::Result<()>>)>,
     actors: Vec<(Arc<AtomicBool>, std::thread::JoinHandle<anyhow::Result<()>>)>,
 }
@@ -239,7 +239,7 @@ impl Drop for InProcess {
 pub fn start_in_process(runs_dir: &Path, actors: usize, transport: &str, disc_device: DeviceName) -> anyhow::Result<InProcess> {
     std::fs::create_dir_all(runs_dir)?;
     let token = token();
-    let disc = pnp_discriminator::service::DiscServer::start(pnp_discriminator::service::DiscServerOptions {
+    let disc = crate::discriminator::DiscServer::start(crate::discriminator::DiscServerOptions {
         listen: addr("127.0.0.1:0"),
         state_dir: runs_dir.join("discriminator"),
         token: Some(token.clone()),
@@ -421,7 +421,7 @@ pub fn start_cluster_serving_metrics(exe: &Path, runs_dir: &Path, actors: usize,
 /// later `--resume`. Works on the registry before any learner starts, after checking that no
 /// learner holds the directory.
 fn choose_run(opts: &TrainOptions, spec: &pnp_common::runspec::RunSpec) -> anyhow::Result<Option<String>> {
-    use pnp_learner::registry::{LearnerLease, PhaseStatus, RunStatus, RunStore};
+    use crate::registry::{LearnerLease, PhaseStatus, RunStatus, RunStore};
     crate::learner::storage::check_writable(&opts.runs_dir)?;
     // A live learner owns the registry: say so now, before touching it.
     LearnerLease::check(&opts.runs_dir)?;
@@ -429,7 +429,7 @@ fn choose_run(opts: &TrainOptions, spec: &pnp_common::runspec::RunSpec) -> anyho
     let unfinished = store.registry.runs_with_status(&[RunStatus::Running, RunStatus::Stopping, RunStatus::Stopped])?;
     let resume_cmd = |id: &str| format!("pnp train {} --runs {} --resume {id}", opts.spec, opts.runs_dir.display());
     // The resolved spec as the run would store it, to tell "the same job again" from another.
-    let same_spec = |r: &pnp_learner::registry::RunRecord| serde_json::to_value(&r.spec).ok() == serde_json::to_value(spec).ok();
+    let same_spec = |r: &crate::registry::RunRecord| serde_json::to_value(&r.spec).ok() == serde_json::to_value(spec).ok();
     let chosen = match (&opts.resume, opts.new) {
         (Some(_), true) => bail!("--resume and --new exclude each other"),
         (Some(id), false) => {

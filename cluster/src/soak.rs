@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use pnp_common::runspec::{Phase, RunSpec};
-use pnp_learner::registry::{PhaseStatus, RunStatus, RunStore};
+use crate::registry::{PhaseStatus, RunStatus, RunStore};
 use rand::{Rng, SeedableRng};
 
 use crate::embedded::{MAX_RESTARTS, RESTART_WINDOW};

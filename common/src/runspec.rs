@@ -9,7 +9,7 @@
 //!
 //! The PPO section uses Stable-Baselines3's names (`n_steps`, `batch_size` = minibatch size,
 //! `n_epochs`, `clip_range`); the learner converts it to its own `PpoConfig`
-//! (`pnp_learner::registry::ppo_config`), which this crate cannot name (the learner depends on it).
+//! (`pnp_learner::spec::ppo_config`), which this crate cannot name (the learner depends on it).
 
 use std::fmt;
 use std::path::{Path, PathBuf};

@@ -15,9 +15,9 @@ pub mod gae;
 pub mod normalize;
 pub mod parity;
 pub mod ppo;
-pub mod registry;
 pub mod rollout;
 pub mod schedule;
+pub mod spec;
 pub mod tasks;
 pub mod train;
 

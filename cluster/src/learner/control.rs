@@ -7,7 +7,7 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
 use pnp_common::runspec::RunSpec;
-use pnp_learner::registry::{PhaseStatus, RunRecord, RunStatus, RunStore};
+use crate::registry::{PhaseStatus, RunRecord, RunStatus, RunStore};
 use pnp_proto::v1::control_service_server::{ControlService, ControlServiceServer};
 use pnp_proto::v1::{self as pb};
 use tokio_stream::Stream;
@@ -127,7 +127,7 @@ fn run_live(store: &RunStore, progress: &Progress, r: &RunRecord) -> Result<pb::
 
 fn run_pb(store: &RunStore, r: &RunRecord) -> Result<pb::Run, Status> {
     let phases = store.registry.phases(&r.id).map_err(internal)?;
-    let num = |p: &pnp_learner::registry::PhaseRecord, k: &str| p.metrics.as_ref().and_then(|m| m.get(k)?.as_u64()).unwrap_or(0);
+    let num = |p: &crate::registry::PhaseRecord, k: &str| p.metrics.as_ref().and_then(|m| m.get(k)?.as_u64()).unwrap_or(0);
     let current = phases.iter().find(|p| p.status == PhaseStatus::Running).map(|p| p.phase.as_str().to_string()).unwrap_or_default();
     let layout = pnp_workcell::task::obs::layout(&r.spec.layout_name()).map(|l| l.hash()).unwrap_or_default();
     Ok(pb::Run {
@@ -160,7 +160,7 @@ fn run_pb(store: &RunStore, r: &RunRecord) -> Result<pb::Run, Status> {
 
 fn get(store: &RunStore, id: &str) -> Result<RunRecord, Status> {
     store.registry.run(id).map_err(|e| match e {
-        pnp_learner::registry::RegistryError::UnknownRun(_) => Status::not_found(format!("unknown run `{id}`")),
+        crate::registry::RegistryError::UnknownRun(_) => Status::not_found(format!("unknown run `{id}`")),
         e => internal(e),
     })
 }

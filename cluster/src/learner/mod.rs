@@ -21,7 +21,7 @@ use std::time::Duration;
 use anyhow::Context;
 use pnp_common::runspec::{Phase, RunSpec};
 use pnp_common::DeviceName;
-use pnp_learner::registry::{PhaseStatus, RunStatus, RunStore};
+use crate::registry::{PhaseStatus, RunStatus, RunStore};
 use pnp_proto::LayoutHash;
 use pnp_transport::StreamSpec;
 
@@ -124,7 +124,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     storage::check_writable(&opts.runs_dir)?;
     let owner = format!("{}:{}", hostname(), std::process::id());
     // One learner per runs directory; the lease is held until this function returns.
-    let _lease = pnp_learner::registry::LearnerLease::acquire(&opts.runs_dir, &owner)?;
+    let _lease = crate::registry::LearnerLease::acquire(&opts.runs_dir, &owner)?;
     let store = RunStore::open(&opts.runs_dir)?;
     let progress = Arc::new(Progress::default());
     let metrics = Arc::new(LearnerMetrics::new());
@@ -284,7 +284,7 @@ fn end_with_error(store: &RunStore, runs_dir: &std::path::Path, run_id: &str, ph
     };
     let why = format!("paused: {fault} under {} ({at}{msg}); what was saved is intact, and the run goes on from its newest checkpoint once there is room", runs_dir.display());
     tracing::error!(run = run_id, error = %msg, "{fault}: the run is paused (stopped with its checkpoints)");
-    let paused = (|| -> Result<(), pnp_learner::registry::RegistryError> {
+    let paused = (|| -> Result<(), crate::registry::RegistryError> {
         if let Some(p) = phase {
             store.registry.stop_phase(run_id, p, None)?;
         }

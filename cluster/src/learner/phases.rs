@@ -26,9 +26,10 @@ use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
 use pnp_common::dataset::{DemoDataset, DemoPhase, Episode, Outcome};
 use pnp_common::runspec::{Phase, RunSpec, SyncMode};
 use pnp_common::ObsLayout;
-use pnp_discriminator::service::DiscClient;
+use crate::discriminator::DiscClient;
 use pnp_learner::buffer::RolloutBuffer;
-use pnp_learner::registry::{ppo_config, RunStore};
+use crate::registry::RunStore;
+use pnp_learner::spec::ppo_config;
 use pnp_learner::{Ppo, UpdateStats};
 use pnp_proto::chunk::StepFlags;
 use pnp_proto::{LayoutHash, NetKind, RolloutChunk};
@@ -614,7 +615,7 @@ impl AirlRewards {
 }
 
 fn not_open(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| c.downcast_ref::<pnp_discriminator::service::DiscClientError>().is_some_and(|d| d.phase_not_open))
+    e.chain().any(|c| c.downcast_ref::<crate::discriminator::DiscClientError>().is_some_and(|d| d.phase_not_open))
 }
 
 impl Rewards for AirlRewards {
@@ -670,7 +671,7 @@ fn retry<T>(ctx: &RunCtx, what: &str, mut f: impl FnMut() -> anyhow::Result<T>) 
 fn is_unavailable(e: &anyhow::Error) -> bool {
     let gone = |c: tonic::Code| matches!(c, tonic::Code::Unavailable | tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::DeadlineExceeded);
     e.chain().any(|c| {
-        c.downcast_ref::<tonic::Status>().is_some_and(|s| gone(s.code())) || c.downcast_ref::<pnp_discriminator::service::DiscClientError>().is_some_and(|d| gone(d.code))
+        c.downcast_ref::<tonic::Status>().is_some_and(|s| gone(s.code())) || c.downcast_ref::<crate::discriminator::DiscClientError>().is_some_and(|d| gone(d.code))
     })
 }
 

@@ -3,8 +3,8 @@
 //! was saved is intact, and the run goes on from its newest checkpoint once there is room.
 
 use pnp_common::atomic_file::{StorageFault, WriteError};
-use pnp_discriminator::service::DiscClientError;
-use pnp_learner::registry::{ArtifactError, RegistryError, StoreError};
+use crate::discriminator::DiscClientError;
+use crate::registry::{ArtifactError, RegistryError, StoreError};
 
 /// The storage fault anywhere in `e`'s chain: the learner's own writes, the registry's, or the
 /// discriminator's (which marks its refusals as storage faults).

@@ -10,8 +10,8 @@ use pnp_common::nets::checkpoint::copy_into_var_store;
 use pnp_common::nets::{decode_net, encode_net, Activation, ActorCriticArch, GaussianPolicy, InitRng, RewardNet, RewardNetArch, ValueNet, NET_ACTOR_CRITIC, NET_REWARD};
 use pnp_common::runspec;
 use pnp_common::{DemoPhase, ObsLayout};
-use pnp_discriminator::service::state::{airl_config_from_spec, disc_stats_map};
-use pnp_discriminator::service::{DiscClient, DiscClientError, DiscServer, DiscServerOptions};
+use pnp_cluster::discriminator::state::{airl_config_from_spec, disc_stats_map};
+use pnp_cluster::discriminator::{DiscClient, DiscClientError, DiscServer, DiscServerOptions};
 use pnp_discriminator::{Airl, Transitions};
 use pnp_common::rng::LearnerRng;
 use pnp_proto::chunk::{column_offsets, reseal};
@@ -168,7 +168,7 @@ fn client(s: &DiscServer, token: Option<&str>) -> DiscClient {
     DiscClient::connect(&format!("http://{}", s.local_addr()), token.map(String::from)).unwrap()
 }
 
-fn open(c: &mut DiscClient, run: &str) -> pnp_discriminator::service::OpenPhaseInfo {
+fn open(c: &mut DiscClient, run: &str) -> pnp_cluster::discriminator::OpenPhaseInfo {
     c.open_phase(run, DemoPhase::Pick, layout_hash(), &spec(), GAMMA, SEED, &demos_file(DemoPhase::Pick)).unwrap()
 }
 

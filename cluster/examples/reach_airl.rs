@@ -1,8 +1,8 @@
 //! AIRL on the reaching task from the optimal controller's demonstrations, one line per round.
 //! `cargo run --release -p pnp-discriminator --example reach_airl -- [seed] [rounds]`
-use pnp_discriminator::demos::{reach_airl_config, reach_expert_demos};
+use pnp_cluster::rounds::reach::{reach_airl_config, reach_expert_demos};
 use pnp_discriminator::eval::pearson;
-use pnp_discriminator::rounds::train_airl;
+use pnp_cluster::rounds::train_airl;
 use pnp_discriminator::Airl;
 use pnp_common::rng::LearnerRng;
 use pnp_learner::rollout::{evaluate, Collector};

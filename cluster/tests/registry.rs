@@ -6,7 +6,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use pnp_common::runspec::{thesis_run_spec, Phase, RunSpec};
-use pnp_learner::registry::{
+use pnp_cluster::registry::{
     ArtifactError, PhaseStatus, Registry, RegistryError, RunStatus, RunStore, StoreError, SCHEMA_VERSION,
 };
 use serde_json::json;
@@ -222,7 +222,7 @@ fn damaged_or_missing_artifacts_are_refused_by_name() {
     let store = RunStore::open(dir.path()).unwrap();
     let id = store.create_run(&spec("chk")).unwrap().id;
     let entry = store.save(&id, None, "ckpt/ppo-000001.bin", &[7u8; 4096]).unwrap();
-    assert_eq!(entry.sha256, pnp_learner::registry::sha256_hex(&[7u8; 4096]));
+    assert_eq!(entry.sha256, pnp_cluster::registry::sha256_hex(&[7u8; 4096]));
     let path = store.artifacts.path_of(&id, "ckpt/ppo-000001.bin");
     assert_eq!(path, dir.path().join(&id).join("ckpt").join("ppo-000001.bin"));
 
@@ -239,7 +239,7 @@ fn damaged_or_missing_artifacts_are_refused_by_name() {
     // Replaced behind the store's back, manifest and all: the registry's record still catches it.
     let other = store.save(&id, None, "report.json", b"{\"seated\": 0.7}").unwrap();
     let mpath = dir.path().join(&id).join("manifest.json");
-    let forged = std::fs::read_to_string(&mpath).unwrap().replace(&other.sha256, &pnp_learner::registry::sha256_hex(b"{\"seated\": 0.9}"));
+    let forged = std::fs::read_to_string(&mpath).unwrap().replace(&other.sha256, &pnp_cluster::registry::sha256_hex(b"{\"seated\": 0.9}"));
     std::fs::write(&mpath, forged).unwrap();
     std::fs::write(store.artifacts.path_of(&id, "report.json"), b"{\"seated\": 0.9}").unwrap();
     assert!(store.artifacts.read(&id, "report.json").is_ok(), "the forged manifest agrees with the file");

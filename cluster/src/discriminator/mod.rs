@@ -2,7 +2,7 @@
 //! (`proto/pnp/v1/discriminator.proto` is the API reference), and the blocking client the
 //! learner calls.
 //!
-//! - [`state`]: one phase of one run as plain synchronous code: the [`Airl`](crate::Airl)
+//! - [`state`]: one phase of one run as plain synchronous code: the [`Airl`](pnp_discriminator::Airl)
 //!   trainer of that phase, its checkpoints on disk, the reward-net blob. No tokio, no tonic.
 //! - [`server`]: the tonic service around it ([`DiscServer`]): request checks (protocol
 //!   version, token, run id, phase), one mutex per phase (calls on one phase are serialized),

@@ -7,20 +7,17 @@
 //!   SHA-256 in the run's manifest; reads verify it.
 //! - [`RunStore`]: both under one root (`runs/`), kept in step.
 //! - [`LearnerLease`]: one learner per runs directory (an OS file lock).
-//! - [`ppo_config`]: a run spec's PPO section as the learner's [`PpoConfig`](crate::PpoConfig).
 //!
 //! `docs/runs.md` describes the schema and the layout.
 
 pub mod artifacts;
 pub mod db;
 pub mod lease;
-pub mod spec;
 pub mod status;
 pub mod store;
 
 pub use artifacts::{sha256_hex, ArtifactEntry, ArtifactError, ArtifactStore, Manifest};
 pub use lease::{LearnerLease, LeaseError, LEASE_FILE};
 pub use db::{ArtifactRecord, PhaseRecord, Registry, RegistryError, RunRecord, SCHEMA_VERSION};
-pub use spec::ppo_config;
 pub use status::{PhaseStatus, RunStatus};
 pub use store::{RunStore, StoreError};

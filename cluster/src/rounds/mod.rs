@@ -1,13 +1,16 @@
-//! The AIRL round loop in one process (imitation's `AdversarialTrainer.train`): each round
-//! collects one PPO rollout whose rewards come from the current discriminator, updates the
-//! generator on it, stores its transitions in the replay buffer, then trains the discriminator
-//! `n_disc_updates_per_round` times.
+//! The AIRL round loop in one process (imitation's `AdversarialTrainer.train`), PPO and AIRL with
+//! no service between them: each round collects one PPO rollout whose rewards come from the
+//! current discriminator, updates the generator on it, stores its transitions in the replay
+//! buffer, then trains the discriminator `n_disc_updates_per_round` times. The tests and examples
+//! on the reaching task run it ([`reach`]); the cluster's rounds are `learner/phases.rs`'s.
+
+pub mod reach;
 
 use serde::{Deserialize, Serialize};
 
-use crate::airl::DiscStats;
-use crate::trainer::Airl;
-use crate::transitions::Transitions;
+use pnp_discriminator::airl::DiscStats;
+use pnp_discriminator::trainer::Airl;
+use pnp_discriminator::transitions::Transitions;
 use pnp_learner::buffer::RolloutBuffer;
 use pnp_common::action::clip;
 use pnp_learner::env::Env;

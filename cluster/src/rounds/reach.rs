@@ -1,6 +1,6 @@
 //! Demonstrations from the reaching task's optimal controller.
 
-use crate::transitions::Transitions;
+use pnp_discriminator::transitions::Transitions;
 use pnp_learner::env::Env;
 use pnp_common::rng::LearnerRng;
 use pnp_learner::tasks::reach::Reach;
@@ -27,14 +27,14 @@ pub fn reach_expert_demos(env: &mut Reach, episodes: usize, seed: u64) -> Transi
 
 /// The AIRL settings of the reaching tests: shaped reward net with state-only g, imitation's
 /// sizes, gamma of the generator.
-pub fn reach_airl_config(gamma: f64) -> crate::AirlConfig {
-    crate::AirlConfig {
+pub fn reach_airl_config(gamma: f64) -> pnp_discriminator::AirlConfig {
+    pnp_discriminator::AirlConfig {
         demo_batch_size: 256,
         n_disc_updates_per_round: 16,
         gen_replay_buffer_capacity: 8192,
         disc_learning_rate: 3e-3,
         reward_net: pnp_common::nets::RewardNetArch::shaped_state_only(4, 2, gamma),
-        generator_reward: crate::GeneratorReward::F,
+        generator_reward: pnp_discriminator::GeneratorReward::F,
         learn_offset: false,
     }
 }

@@ -6,8 +6,8 @@ use std::time::Instant;
 use anyhow::Context;
 use serde_json::json;
 
-use crate::trainer::{Airl, AirlConfig};
-use crate::transitions::Transitions;
+use pnp_discriminator::trainer::{Airl, AirlConfig};
+use pnp_discriminator::transitions::Transitions;
 use pnp_common::nets::RewardNetArch;
 use pnp_learner::bench::{bench_config, reference_figures, BenchOpts};
 use pnp_common::rng::LearnerRng;

@@ -3,8 +3,8 @@
 //! constant drift), against one trained on the true reward there; also the AIRL generator
 //! policy carried over unchanged. Prints JSON.
 //! `cargo run --release -p pnp-discriminator --example transfer -- [seed] [ppo_steps]`
-use pnp_discriminator::demos::{reach_airl_config, reach_expert_demos};
-use pnp_discriminator::rounds::train_airl;
+use pnp_cluster::rounds::reach::{reach_airl_config, reach_expert_demos};
+use pnp_cluster::rounds::train_airl;
 use pnp_discriminator::Airl;
 use pnp_learner::rollout::{evaluate, Collector};
 use pnp_learner::tasks::reach::{ppo_config, Reach, ReachConfig};

@@ -14,9 +14,9 @@ use sha2::{Digest, Sha256};
 use tch::{Device, Tensor};
 
 use pnp_common::DemoPhase;
-use crate::airl::{DiscStats, GeneratorReward};
-use crate::trainer::{Airl, AirlConfig};
-use crate::transitions::Transitions;
+use pnp_discriminator::airl::{DiscStats, GeneratorReward};
+use pnp_discriminator::trainer::{Airl, AirlConfig};
+use pnp_discriminator::transitions::Transitions;
 use pnp_common::nets::checkpoint::NetFileError;
 use pnp_common::nets::{encode_net, load_actor_critic_bytes, LoadedActorCritic, RewardNetArch, NET_REWARD};
 use pnp_common::runspec;

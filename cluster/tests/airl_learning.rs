@@ -2,9 +2,9 @@
 //! apart, and the trainer resumes exactly.
 
 use pnp_common::ObsLayout;
-use pnp_discriminator::demos::{reach_airl_config, reach_expert_demos};
+use pnp_cluster::rounds::reach::{reach_airl_config, reach_expert_demos};
 use pnp_discriminator::eval::pearson;
-use pnp_discriminator::rounds::{train_airl, RoundLog};
+use pnp_cluster::rounds::{train_airl, RoundLog};
 use pnp_discriminator::trainer::relabel_by_phase;
 use pnp_discriminator::{Airl, AirlConfig, Transitions};
 use pnp_learner::env::Env;
