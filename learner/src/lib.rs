@@ -21,7 +21,7 @@ pub mod spec;
 pub mod tasks;
 pub mod train;
 
-pub use buffer::RolloutBuffer;
+pub use buffer::{EnvSteps, RolloutBuffer};
 pub use config::{NetConfig, PpoConfig};
 pub use ppo::{Counters, Ppo, UpdateStats};
 pub use schedule::Schedule;

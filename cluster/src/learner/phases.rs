@@ -27,7 +27,7 @@ use pnp_common::dataset::{DemoDataset, DemoPhase, Episode, Outcome};
 use pnp_common::runspec::{Phase, RunSpec, SyncMode};
 use pnp_common::ObsLayout;
 use crate::discriminator::DiscClient;
-use pnp_learner::buffer::RolloutBuffer;
+use pnp_learner::buffer::{EnvSteps, RolloutBuffer};
 use crate::registry::RunStore;
 use pnp_learner::spec::ppo_config;
 use pnp_learner::{Ppo, UpdateStats};
@@ -557,32 +557,29 @@ fn gather_round(ctx: &RunCtx, num_envs: usize, steps: usize, max_lag: u64, blob:
     }
 }
 
-/// A time-major rollout buffer from per-workcell chunks, with the learner's value estimates and
-/// the chunks' behaviour log-probabilities.
+/// A time-major rollout buffer from per-workcell chunks, with the learner's value estimates,
+/// the chunks' behaviour log-probabilities and the round's reward labels (the environment's
+/// rewards stay visible next to them).
 fn assemble(ppo: &Ppo, chunks: &[RolloutChunk], rewards: &[Vec<f32>]) -> RolloutBuffer {
-    let (e, t, d, a) = (chunks.len(), chunks[0].rewards.len(), ppo.obs_dim(), ppo.act_dim());
-    let mut buf = RolloutBuffer::new(t, e, d, a);
     let values: Vec<Vec<f32>> = chunks.iter().map(|c| ppo.predict_values(&c.obs)).collect();
-    for s in 0..t {
-        let cat = |f: &dyn Fn(&RolloutChunk) -> &[f32], w: usize| -> Vec<f32> { chunks.iter().flat_map(|c| f(c)[s * w..(s + 1) * w].to_vec()).collect() };
-        let obs = cat(&|c| &c.obs, d);
-        let next = cat(&|c| &c.next_obs, d);
-        let act = cat(&|c| &c.actions, a);
-        let lp: Vec<f32> = chunks.iter().map(|c| c.log_probs[s]).collect();
-        let v: Vec<f32> = values.iter().map(|v| v[s]).collect();
-        let r: Vec<f32> = rewards.iter().map(|r| r[s]).collect();
-        let term: Vec<bool> = chunks.iter().map(|c| StepFlags(c.flags[s]).has(StepFlags::TERMINATED)).collect();
-        let trunc: Vec<bool> = chunks.iter().map(|c| StepFlags(c.flags[s]).has(StepFlags::TRUNCATED)).collect();
-        buf.add(&obs, &act, &lp, &v, &r, &next, &term, &trunc);
-    }
-    // The environment rewards stay visible next to the labels.
-    for s in 0..t {
-        for (j, c) in chunks.iter().enumerate() {
-            buf.env_rewards[s * e + j] = c.rewards[s];
-        }
-    }
-    buf.last_obs = chunks.iter().flat_map(|c| c.next_obs[(t - 1) * d..].to_vec()).collect();
-    buf
+    let flag = |c: &RolloutChunk, f: u8| -> Vec<bool> { c.flags.iter().map(|&x| StepFlags(x).has(f)).collect() };
+    let ends: Vec<(Vec<bool>, Vec<bool>)> = chunks.iter().map(|c| (flag(c, StepFlags::TERMINATED), flag(c, StepFlags::TRUNCATED))).collect();
+    let steps: Vec<EnvSteps> = chunks
+        .iter()
+        .enumerate()
+        .map(|(j, c)| EnvSteps {
+            obs: &c.obs,
+            next_obs: &c.next_obs,
+            actions: &c.actions,
+            log_probs: &c.log_probs,
+            values: &values[j],
+            rewards: &rewards[j],
+            env_rewards: &c.rewards,
+            terminated: &ends[j].0,
+            truncated: &ends[j].1,
+        })
+        .collect();
+    RolloutBuffer::from_env_steps(&steps, ppo.obs_dim(), ppo.act_dim())
 }
 
 // ---------------------------------------------------------------------------------------------
