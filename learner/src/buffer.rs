@@ -56,8 +56,6 @@ pub struct RolloutBuffer {
     pub advantages: Vec<f32>,
     /// Filled by GAE: `advantages + values`. shape: `[num_steps, num_envs]`
     pub returns: Vec<f32>,
-    /// Version of the policy that collected the rollout.
-    pub policy_version: u64,
     /// Steps added so far.
     pub pos: usize,
 }
@@ -82,7 +80,6 @@ impl RolloutBuffer {
             last_obs: vec![0.0; num_envs * obs_dim],
             advantages: vec![0.0; n],
             returns: vec![0.0; n],
-            policy_version: 0,
             pos: 0,
         }
     }

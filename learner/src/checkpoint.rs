@@ -152,3 +152,16 @@ impl Ppo {
         Ok(ppo)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Checkpoints written before PPO's second version counter was dropped (2026-12-22) still
+    /// load: their counters carry `policy_version`, which is read past.
+    #[test]
+    fn counters_of_older_checkpoints_load() {
+        let old: Counters = serde_json::from_str(r#"{"num_timesteps":4096,"num_updates":2,"policy_version":2}"#).unwrap();
+        assert_eq!(old, Counters { num_timesteps: 4096, num_updates: 2 });
+    }
+}

@@ -215,9 +215,9 @@ pub struct UpdateStats {
 pub struct Counters {
     /// Environment steps collected (all envs).
     pub num_timesteps: u64,
+    /// Updates done. (The policy's version on the wire is the cluster learner's, in the
+    /// weight blobs and chunks: `RunCtx::policy_version`; PPO keeps no second one.)
     pub num_updates: u64,
-    /// Incremented at every update; rollouts are tagged with it.
-    pub policy_version: u64,
 }
 
 /// Policy, value net, Adam, random numbers and optional normalizers.
@@ -501,7 +501,6 @@ impl Ppo {
         let means = LoggedTerms::means(&terms_log, cfg.clip_coef);
         let secs = start.elapsed().as_secs_f64();
         self.counters.num_updates += 1;
-        self.counters.policy_version += 1;
         UpdateStats {
             policy_loss: means[0],
             value_loss: means[1],

@@ -51,7 +51,6 @@ impl<E: Env + Clone> Collector<E> {
         let od = ppo.obs_dim();
         assert_eq!(buf.num_envs, n_envs, "buffer has {} envs, collector {n_envs}", buf.num_envs);
         buf.reset();
-        buf.policy_version = ppo.counters.policy_version;
         let update_norm = true;
         let mut obs_in = self.obs.clone();
         // The current observations were folded into the statistics when they arrived (at the
