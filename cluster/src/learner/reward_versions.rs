@@ -1,7 +1,7 @@
 //! Which reward net each transition belongs to, so that a stale label is seen and counted.
 //!
 //! A policy version's round has one reward net: the one in force after the discriminator
-//! trained right after that policy was published (AIRL's alternation, `phases.rs`). The learner
+//! trained right after that policy was published (AIRL's alternation, `phases/airl.rs`). The learner
 //! is the one that knows this pairing, so it stamps it into each chunk it accepts
 //! (`ChunkMeta::reward_net_version`, sent on to the discriminator with the chunk). The labelling
 //! answer names the net that labelled the chunk; a chunk labelled by a newer net than its own

@@ -2,7 +2,7 @@
 //! no service between them: each round collects one PPO rollout whose rewards come from the
 //! current discriminator, updates the generator on it, stores its transitions in the replay
 //! buffer, then trains the discriminator `n_disc_updates_per_round` times. The tests and examples
-//! on the reaching task run it ([`reach`]); the cluster's rounds are `learner/phases.rs`'s.
+//! on the reaching task run it ([`reach`]); the cluster's rounds are `learner/phases/rounds.rs`'s.
 
 pub mod reach;
 
