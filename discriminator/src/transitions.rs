@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use pnp_common::action::clip;
 use pnp_common::rng::LearnerRng;
 use rand::Rng;
 
@@ -37,6 +38,20 @@ impl Transitions {
         self.acts.extend_from_slice(act);
         self.next_obs.extend_from_slice(next_obs);
         self.dones.push(done as u8 as f32);
+    }
+
+    /// A policy's steps as the discriminator sees them (imitation records the same): each
+    /// sampled action clipped to [-1, 1], what the environment executed; `done` only where the
+    /// episode terminated, since a time-limit cut is not a terminal state and its potential
+    /// stays (eq. 2.22). shapes: `obs, next_obs [n, obs_dim]`, `sampled_actions [n, act_dim]`,
+    /// `terminated [n]`.
+    pub fn from_policy_steps(obs_dim: usize, act_dim: usize, obs: &[f32], sampled_actions: &[f32], next_obs: &[f32], terminated: impl IntoIterator<Item = bool>) -> Self {
+        let mut t = Transitions::new(obs_dim, act_dim);
+        let (o, a) = (obs_dim, act_dim);
+        for (i, done) in terminated.into_iter().enumerate() {
+            t.push(&obs[i * o..(i + 1) * o], &clip(&sampled_actions[i * a..(i + 1) * a]), &next_obs[i * o..(i + 1) * o], done);
+        }
+        t
     }
 
     /// The rows at `idx`, in that order.

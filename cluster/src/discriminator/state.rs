@@ -21,7 +21,6 @@ use pnp_common::nets::checkpoint::NetFileError;
 use pnp_common::nets::{encode_net, load_actor_critic_bytes, LoadedActorCritic, RewardNetArch, NET_REWARD};
 use pnp_common::runspec;
 use pnp_common::{DemoDataset, ObsLayout};
-use pnp_common::action::clip;
 use pnp_proto::chunk::StepFlags;
 use pnp_proto::{weights, ChunkExpect, LayoutHash, NetKind, RolloutChunk, WeightBlobView, WeightError, WeightExpect};
 
@@ -247,17 +246,11 @@ pub fn disc_stats_map(s: &DiscStats) -> BTreeMap<String, f64> {
     .collect()
 }
 
-/// The transitions of a chunk as the discriminator sees them (as `rounds::rollout_transitions`):
-/// actions clipped to [-1, 1] (what the environment executed), `done` only where the episode
-/// terminated (a time-limit cut is not terminal, its potential stays).
+/// The transitions of a chunk as the discriminator sees them
+/// ([`Transitions::from_policy_steps`]).
 pub fn chunk_transitions(c: &RolloutChunk) -> Transitions {
-    let (o, a) = (c.obs_dim as usize, c.act_dim as usize);
-    let mut t = Transitions::new(o, a);
-    for i in 0..c.t_steps() {
-        let terminated = StepFlags(c.flags[i]).has(StepFlags::TERMINATED);
-        t.push(&c.obs[i * o..(i + 1) * o], &clip(&c.actions[i * a..(i + 1) * a]), &c.next_obs[i * o..(i + 1) * o], terminated);
-    }
-    t
+    let terminated = c.flags.iter().map(|&f| StepFlags(f).has(StepFlags::TERMINATED));
+    Transitions::from_policy_steps(c.obs_dim as usize, c.act_dim as usize, &c.obs, &c.actions, &c.next_obs, terminated)
 }
 
 /// The expert transitions of a demonstrations file, episode by episode.

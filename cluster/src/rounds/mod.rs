@@ -12,7 +12,6 @@ use pnp_discriminator::airl::DiscStats;
 use pnp_discriminator::trainer::Airl;
 use pnp_discriminator::transitions::Transitions;
 use pnp_learner::buffer::RolloutBuffer;
-use pnp_common::action::clip;
 use pnp_learner::env::Env;
 use pnp_learner::rollout::Collector;
 use pnp_learner::{Ppo, UpdateStats};
@@ -30,16 +29,10 @@ pub struct RoundLog {
     pub success_rate: f64,
 }
 
-/// The transitions of a rollout as the discriminator sees them: actions clipped to the action
-/// space (what the environment executed, as imitation records), `done` only where the episode
-/// really terminated (a time-limit cut is not a terminal state: its potential stays).
+/// The transitions of a rollout as the discriminator sees them
+/// ([`Transitions::from_policy_steps`]).
 pub fn rollout_transitions(buf: &RolloutBuffer) -> Transitions {
-    let mut t = Transitions::new(buf.obs_dim, buf.act_dim);
-    let (o, a) = (buf.obs_dim, buf.act_dim);
-    for i in 0..buf.len() {
-        t.push(&buf.obs[i * o..(i + 1) * o], &clip(&buf.actions[i * a..(i + 1) * a]), &buf.next_obs[i * o..(i + 1) * o], buf.terminated[i]);
-    }
-    t
+    Transitions::from_policy_steps(buf.obs_dim, buf.act_dim, &buf.obs, &buf.actions, &buf.next_obs, buf.terminated.iter().copied())
 }
 
 /// Runs `rounds` AIRL rounds for one phase.
