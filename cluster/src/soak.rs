@@ -93,6 +93,10 @@ pub struct SoakReport {
     pub stalls: u64,
     /// Kills skipped because every role had been killed as often as `pnp train` restarts one.
     pub kills_withheld: u64,
+    /// From the actors' logs: assignments an actor ended because the newest weights never
+    /// arrived (it registered again), and namespaces where it gave iceoryx2 up for gRPC.
+    pub weights_missing: u64,
+    pub shm_given_up: u64,
     /// Artifacts missing, damaged, or in only one of the registry and the manifest; phases
     /// short of their updates.
     pub lost: u64,
@@ -306,6 +310,7 @@ pub fn soak(opts: &SoakOptions) -> anyhow::Result<SoakReport> {
         report.runs += 1;
         let ok = soak_run(opts, &spec_path, &mut rng, &gaps, deadline, &mut report, &mut sampler)?;
         let run_id = latest_run(&opts.runs_dir)?;
+        count_weight_misses(&opts.runs_dir.join("cluster-logs"), &mut report);
         let checked = check_run(&opts.runs_dir, &run_id, &spec, &mut report);
         if ok && checked {
             report.runs_completed += 1;
@@ -440,6 +445,20 @@ fn soak_run(
             }
             next_kill = Instant::now() + next_gap(rng, gaps);
         }
+    }
+}
+
+/// Adds the weight misses the actors' logs of the run just ended record (`pnp train` starts each
+/// run's role logs afresh and appends a restarted role's to them).
+fn count_weight_misses(logs: &Path, report: &mut SoakReport) {
+    let Ok(dir) = std::fs::read_dir(logs) else { return };
+    for entry in dir.flatten() {
+        if !entry.file_name().to_string_lossy().starts_with("actor") {
+            continue;
+        }
+        let Ok(text) = std::fs::read_to_string(entry.path()) else { continue };
+        report.weights_missing += text.matches(crate::actor::WEIGHTS_MISSING_WARNING).count() as u64;
+        report.shm_given_up += text.matches(crate::actor::SHM_GIVEN_UP_WARNING).count() as u64;
     }
 }
 
@@ -690,6 +709,18 @@ mod tests {
         // A phase that has only just begun has not.
         w.observe("000001-soak running phase=airl-place", Instant::now(), &mut r);
         assert_eq!(w.stalled(), None);
+    }
+
+    #[test]
+    fn weight_misses_are_counted_in_the_actors_logs_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let line = |w: &str| format!("2026-12-22T10:00:00Z  WARN pnp_cluster::actor: {w} have=0 latest=1000001\n");
+        let actor = [line(crate::actor::WEIGHTS_MISSING_WARNING), line(crate::actor::WEIGHTS_MISSING_WARNING), line(crate::actor::SHM_GIVEN_UP_WARNING)].concat();
+        std::fs::write(dir.path().join("actor-0.log"), actor).unwrap();
+        std::fs::write(dir.path().join("learner.log"), line(crate::actor::WEIGHTS_MISSING_WARNING)).unwrap();
+        let mut report = SoakReport::default();
+        count_weight_misses(dir.path(), &mut report);
+        assert_eq!((report.weights_missing, report.shm_given_up), (2, 1));
     }
 
     #[test]

@@ -148,7 +148,7 @@ impl ShmHealth {
         if weights_missing {
             self.misses += 1;
             if self.misses == SHM_WEIGHT_MISSES {
-                tracing::warn!(namespace, misses = self.misses, "iceoryx2 has delivered no weights to {} fresh subscriptions in a row; sending over gRPC from now on", self.misses);
+                tracing::warn!(namespace, misses = self.misses, "{SHM_GIVEN_UP_WARNING}");
             }
         } else if got_weights {
             // An assignment that had its weights and ended for another reason.
@@ -156,6 +156,11 @@ impl ShmHealth {
         }
     }
 }
+
+/// The actor's warnings when weights do not arrive, as its log writes them (`pnp bench soak`
+/// counts them there).
+pub const WEIGHTS_MISSING_WARNING: &str = "the newest weights have not arrived; registering again";
+pub const SHM_GIVEN_UP_WARNING: &str = "iceoryx2 delivered no weights to fresh subscriptions, again and again; sending over gRPC from now on";
 
 /// Beats every `heartbeat_interval_ms`; sets `changed` when the learner hands out other work,
 /// says stop, or has not answered for `heartbeat_timeout_ms`, or (`needs_weights`) when the
@@ -180,7 +185,7 @@ fn heartbeat_thread(session: Session, reg: &pnp_proto::v1::RegisterResponse, nee
                     if needs_weights && r.latest_policy_version > v {
                         let since = *behind_since.get_or_insert_with(Instant::now);
                         if since.elapsed() > 4 * timeout {
-                            tracing::warn!(have = v, latest = r.latest_policy_version, "the newest weights have not arrived; registering again");
+                            tracing::warn!(have = v, latest = r.latest_policy_version, "{WEIGHTS_MISSING_WARNING}");
                             changed.store(true, Ordering::Relaxed);
                             return true;
                         }
