@@ -14,6 +14,7 @@ use tch::Tensor;
 
 use crate::trainer::{Airl, AirlConfig};
 use crate::transitions::{ReplayBuffer, Transitions};
+use pnp_common::nets::flat;
 use pnp_common::nets::checkpoint::{copy_into_var_store, decode_tensors, encode_tensors};
 use pnp_common::ObsLayout;
 use pnp_common::rng::{LearnerRng, RngState};
@@ -59,9 +60,6 @@ fn flat(v: &[f32], rows: usize) -> Tensor {
     if rows == 0 { Tensor::zeros([0], (tch::Kind::Float, tch::Device::Cpu)) } else { Tensor::from_slice(v).view([rows as i64, -1]) }
 }
 
-fn to_vec(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.flatten(0, -1)).expect("f32 tensor")
-}
 
 impl Airl {
     /// Writes one phase's reward net alone as a net file (`reward`), what Stage 2 loads with
@@ -193,7 +191,7 @@ impl Airl {
                 o.optimizer.load_state_tensors(&sub("offset_optim")).map_err(|e| anyhow::anyhow!("{}: phase `{key}` logit offset: {e}", path.display()))?;
             }
             let r = sub("replay");
-            let get = |k: &str| r.get(k).map(to_vec).with_context(|| format!("{}: phase `{key}` replay lacks `{k}`", path.display()));
+            let get = |k: &str| r.get(k).map(flat::to_vec).with_context(|| format!("{}: phase `{key}` replay lacks `{k}`", path.display()));
             let mut replay = ReplayBuffer::new(ps.replay_capacity, p.expert.obs_dim, p.expert.act_dim);
             replay.data = Transitions { obs_dim: p.expert.obs_dim, act_dim: p.expert.act_dim, obs: get("obs")?, acts: get("acts")?, next_obs: get("next_obs")?, dones: get("dones")? };
             replay.data.validate(&format!("{}: phase `{key}` replay buffer", path.display())).map_err(anyhow::Error::msg)?;

@@ -11,6 +11,7 @@ use tch::{nn, Device, Tensor};
 
 use crate::airl::{compute_train_stats, disc_loss, generator_reward, logits_expert_is_high, DiscStats, GeneratorReward};
 use crate::transitions::{ReplayBuffer, Transitions};
+use pnp_common::nets::flat;
 use pnp_common::nets::{InitRng, RewardNet, RewardNetArch};
 use pnp_common::optim::Adam;
 use pnp_common::rng::LearnerRng;
@@ -128,9 +129,6 @@ pub struct Airl {
     pub device: Device,
 }
 
-fn tensor(v: &[f32], rows: usize, device: Device) -> Tensor {
-    Tensor::from_slice(v).view([rows as i64, -1]).to_device(device)
-}
 
 impl Airl {
     /// One discriminator per `(phase key, expert demonstrations)`.
@@ -237,9 +235,9 @@ impl Airl {
         let labels: Vec<f32> = (0..2 * n).map(|i| if i < n { 1.0 } else { 0.0 }).collect();
         let log_policy_act_prob = log_prob(&obs, &acts);
         let p = self.phase_mut(phase)?;
-        let obs_t = tensor(&obs, 2 * n, device);
-        let acts_t = tensor(&acts, 2 * n, device);
-        let next_obs_t = tensor(&next_obs, 2 * n, device);
+        let obs_t = flat::rows(&obs, 2 * n, device);
+        let acts_t = flat::rows(&acts, 2 * n, device);
+        let next_obs_t = flat::rows(&next_obs, 2 * n, device);
         let dones_t = Tensor::from_slice(&dones).to_device(device);
         let labels_t = Tensor::from_slice(&labels).to_device(device);
         let lp_t = Tensor::from_slice(&log_policy_act_prob).to_device(device);
@@ -287,9 +285,9 @@ impl Airl {
         let r = generator_reward(
             &mut p.reward_net,
             mode,
-            &tensor(&t.obs, n, device),
-            &tensor(&t.acts, n, device),
-            &tensor(&t.next_obs, n, device),
+            &flat::rows(&t.obs, n, device),
+            &flat::rows(&t.acts, n, device),
+            &flat::rows(&t.next_obs, n, device),
             &Tensor::from_slice(&t.dones).to_device(device),
             &Tensor::from_slice(&lp).to_device(device),
         );
@@ -301,7 +299,7 @@ impl Airl {
         let p = self.phase(phase)?;
         let n = obs.len() / p.expert.obs_dim;
         let acts = if acts.is_empty() { vec![0.0; n * p.expert.act_dim] } else { acts.to_vec() };
-        let g = tch::no_grad(|| p.reward_net.g(&tensor(obs, n, self.device), &tensor(&acts, n, self.device)));
+        let g = tch::no_grad(|| p.reward_net.g(&flat::rows(obs, n, self.device), &flat::rows(&acts, n, self.device)));
         Ok(Vec::<f32>::try_from(g.to_device(Device::Cpu)).expect("f32 rewards"))
     }
 }

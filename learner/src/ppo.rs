@@ -11,6 +11,7 @@ use crate::buffer::{explained_variance, RolloutBuffer};
 use crate::config::PpoConfig;
 use crate::gae::compute_gae;
 use crate::normalize::{ObsNormalizer, RewardNormalizer};
+use pnp_common::nets::flat;
 use pnp_common::optim::Adam;
 use pnp_common::rng::LearnerRng;
 use pnp_common::nets::{ActorCriticArch, GaussianPolicy, InitRng, ValueNet};
@@ -284,11 +285,7 @@ impl Ppo {
     }
 
     fn tensor(&self, data: &[f32], rows: usize) -> Tensor {
-        Tensor::from_slice(data).view([rows as i64, -1]).to_device(self.device)
-    }
-
-    fn to_vec(t: &Tensor) -> Vec<f32> {
-        Vec::<f32>::try_from(t.to_device(Device::Cpu).flatten(0, -1)).expect("f32 tensor")
+        flat::rows(data, rows, self.device)
     }
 
     /// Applies observation normalization (if on) in place, updating its statistics when
@@ -312,14 +309,14 @@ impl Ppo {
             let z = self.tensor(&noise, n);
             let (a, lp) = self.policy.sample_with_noise(&o, &z);
             let v = self.value.forward(&o);
-            (Self::to_vec(&a), Self::to_vec(&lp), Self::to_vec(&v))
+            (flat::to_vec(&a), flat::to_vec(&lp), flat::to_vec(&v))
         })
     }
 
     /// The mean action mu(s), for deterministic evaluation. shape: `[n, act_dim]`.
     pub fn act_deterministic(&self, obs: &[f32]) -> Vec<f32> {
         let n = obs.len() / self.obs_dim();
-        tch::no_grad(|| Self::to_vec(&self.policy.mean(&self.tensor(obs, n))))
+        tch::no_grad(|| flat::to_vec(&self.policy.mean(&self.tensor(obs, n))))
     }
 
     /// V(s). shape: `[n]`.
@@ -328,7 +325,7 @@ impl Ppo {
         if n == 0 {
             return vec![];
         }
-        tch::no_grad(|| Self::to_vec(&self.value.forward(&self.tensor(obs, n))))
+        tch::no_grad(|| flat::to_vec(&self.value.forward(&self.tensor(obs, n))))
     }
 
     /// log pi(a|s) under the current policy. shape: `[n]`.
@@ -336,7 +333,7 @@ impl Ppo {
         let n = obs.len() / self.obs_dim();
         tch::no_grad(|| {
             let (lp, _) = self.policy.evaluate_actions(&self.tensor(obs, n), &self.tensor(actions, n));
-            Self::to_vec(&lp)
+            flat::to_vec(&lp)
         })
     }
 

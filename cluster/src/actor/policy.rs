@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use anyhow::Context;
+use pnp_common::nets::flat;
 use pnp_common::nets::{load_actor_critic_bytes, LoadedActorCritic};
 use pnp_common::ObsLayout;
 use pnp_transport::ReceivedWeights;
@@ -34,16 +35,13 @@ impl Policy {
     pub fn sample_with_noise(&self, obs: &[f32], noise: &[f32]) -> (Vec<f32>, Vec<f32>) {
         tch::no_grad(|| {
             let (a, lp) = self.net.policy.sample_with_noise(&self.tensor(obs, self.obs_dim), &self.tensor(noise, self.act_dim));
-            (to_vec(&a), to_vec(&lp))
+            (flat::to_vec(&a), flat::to_vec(&lp))
         })
     }
 
     /// The mean action (deterministic evaluation), unclipped.
     pub fn mean(&self, obs: &[f32]) -> Vec<f32> {
-        tch::no_grad(|| to_vec(&self.net.policy.mean(&self.tensor(obs, self.obs_dim))))
+        tch::no_grad(|| flat::to_vec(&self.net.policy.mean(&self.tensor(obs, self.obs_dim))))
     }
 }
 
-fn to_vec(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.flatten(0, -1)).expect("f32 tensor")
-}

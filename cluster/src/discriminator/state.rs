@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use sha2::{Digest, Sha256};
 use tch::{Device, Tensor};
 
+use pnp_common::nets::flat;
 use pnp_common::DemoPhase;
 use pnp_discriminator::airl::{DiscStats, GeneratorReward};
 use pnp_discriminator::trainer::{Airl, AirlConfig};
@@ -268,8 +269,8 @@ pub fn policy_log_prob(policy: &LoadedActorCritic, obs: &[f32], acts: &[f32]) ->
     let n = obs.len() / policy.arch.obs_dim as usize;
     let device = policy.vs.device();
     tch::no_grad(|| {
-        let o = Tensor::from_slice(obs).view([n as i64, -1]).to_device(device);
-        let a = Tensor::from_slice(acts).view([n as i64, -1]).to_device(device);
+        let o = flat::rows(obs, n, device);
+        let a = flat::rows(acts, n, device);
         let (lp, _) = policy.policy.evaluate_actions(&o, &a);
         Vec::<f32>::try_from(lp.to_device(Device::Cpu).flatten(0, -1)).expect("f32 log-probabilities")
     })
@@ -279,13 +280,7 @@ fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }
 
-fn tensor(v: &[f32], rows: usize, device: Device) -> Tensor {
-    Tensor::from_slice(v).view([rows as i64, -1]).to_device(device)
-}
 
-fn to_vec(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.to_device(Device::Cpu).flatten(0, -1)).expect("f32 tensor")
-}
 
 /// One open phase of one run.
 pub struct PhaseState {
@@ -569,14 +564,14 @@ impl PhaseState {
         }
         let device = self.airl.device;
         let p = self.airl.phase_mut(self.phase.as_str()).map_err(|e| Refusal::internal(format!("{e:#}")))?;
-        let (obs, acts, next_obs) = (tensor(&t.obs, n, device), tensor(&t.acts, n, device), tensor(&t.next_obs, n, device));
+        let (obs, acts, next_obs) = (flat::rows(&t.obs, n, device), flat::rows(&t.acts, n, device), flat::rows(&t.next_obs, n, device));
         let dones = Tensor::from_slice(&t.dones).to_device(device);
         let net = &mut p.reward_net;
         Ok(tch::no_grad(|| Scores {
-            g: to_vec(&net.g(&obs, &acts)),
-            h: to_vec(&net.h(&obs)),
-            h_next: to_vec(&net.h(&next_obs)),
-            f: to_vec(&net.f(&obs, &acts, &next_obs, &dones, false)),
+            g: flat::to_vec(&net.g(&obs, &acts)),
+            h: flat::to_vec(&net.h(&obs)),
+            h_next: flat::to_vec(&net.h(&next_obs)),
+            f: flat::to_vec(&net.f(&obs, &acts, &next_obs, &dones, false)),
         }))
     }
 

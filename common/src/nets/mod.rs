@@ -6,6 +6,8 @@ pub mod activation;
 #[cfg(feature = "torch")]
 pub mod checkpoint;
 #[cfg(feature = "torch")]
+pub mod flat;
+#[cfg(feature = "torch")]
 pub mod mlp;
 #[cfg(feature = "torch")]
 pub mod policy;
