@@ -85,6 +85,11 @@ pub struct PalletConfig {
     /// nest, over the band's lowest `band_taper_height_m`; above it the band is straight.
     pub band_taper_m: f64,
     pub band_taper_height_m: f64,
+    /// How far each band wall's outer face stops short of the band's outer corners on the
+    /// stacked pallets (moulded pallets' corners are rounded; the active pallet keeps square
+    /// corners, `cell::pallet::active_pallet_shape`). More than the contact prediction distance
+    /// less the clearance, so a band wall never meets the nest walls beside the one it faces.
+    pub band_corner_relief_m: f64,
     pub boss_diameter_m: f64,
     pub boss_height_m: f64,
     pub mass_kg: f64,
@@ -105,6 +110,7 @@ impl Default for PalletConfig {
             band_clearance_m: 0.001,
             band_taper_m: 0.008,
             band_taper_height_m: 0.010,
+            band_corner_relief_m: 0.006,
             boss_diameter_m: 0.050,
             boss_height_m: 0.065,
             mass_kg: 5.0,
@@ -543,6 +549,10 @@ impl WorkcellConfig {
         if boss_r >= g.open_radius_m || boss_r <= g.open_radius_m - g.stroke_m {
             return bad("pallet.boss_diameter_m", format!("{} m is outside the pads' range {:.4}-{:.4} m", self.pallet.boss_diameter_m, 2.0 * (g.open_radius_m - g.stroke_m), 2.0 * g.open_radius_m));
         }
+        let p = &self.pallet;
+        if !(0.0..p.band_thickness_m).contains(&p.band_corner_relief_m) {
+            return bad("pallet.band_corner_relief_m", format!("must be in [0, band_thickness_m = {}), got {}", p.band_thickness_m, p.band_corner_relief_m));
+        }
         let w = &self.wear;
         if w.sphere_radius_m[0] > w.sphere_radius_m[1] || w.sphere_radius_m[0] <= 0.0 {
             return bad("wear.sphere_radius_m", format!("must be 0 < lo <= hi, got {:?}", w.sphere_radius_m));
@@ -617,5 +627,13 @@ mod tests {
     fn invalid_value_names_field() {
         let err = WorkcellConfig::from_toml("t", "[motion]\nworkspace_min = [2.0, -1.7, 0.6, -3.0]\n").unwrap_err().to_string();
         assert!(err.contains("motion.workspace_min"), "{err}");
+    }
+
+    #[test]
+    fn a_corner_relief_that_would_open_the_band_is_refused() {
+        // As wide as the band is thick, the walls would no longer meet inside the corner.
+        let err = WorkcellConfig::from_toml("t", "[pallet]\nband_corner_relief_m = 0.015\n").unwrap_err().to_string();
+        assert!(err.contains("pallet.band_corner_relief_m"), "{err}");
+        assert!(WorkcellConfig::from_toml("t", "[pallet]\nband_corner_relief_m = 0.0\n").is_ok());
     }
 }

@@ -65,6 +65,39 @@ fn a_nested_pallet_sits_at_the_nominal_pitch() {
     }
 }
 
+/// The pallet compound's sub-shapes (`cell::pallet::pallet_parts`): band walls 0-3, base plate
+/// 4, nest walls 5-8, boss 9.
+const BAND_WALLS: std::ops::Range<u32> = 0..4;
+const BASE_PLATE: u32 = 4;
+const NEST_WALLS: std::ops::Range<u32> = 5..9;
+
+#[test]
+fn a_stacked_band_wall_meets_only_the_nest_wall_it_faces() {
+    // In a column at rest, a pallet touches the one below through its plate on the four wall
+    // tops and each band wall on the one nest wall it faces: eight sub-shape pairs. With square
+    // band corners, each band wall's ends also lie within the prediction distance of the two
+    // nest walls beside it, and the pair holds sixteen: so it does for the active pallet, whose
+    // corners stay square, and for every pallet with the relief set to 0.
+    for relief in [None, Some(0.0)] {
+        let mut cfg = WorkcellConfig::scenario("smooth").unwrap();
+        if let Some(r) = relief {
+            cfg.pallet.band_corner_relief_m = r;
+        }
+        let mut cell = Workcell::new(cfg.clone()).unwrap();
+        cell.reset(&quiet_reset(&cfg, 16)).unwrap();
+        idle(&mut cell, 2);
+        // Column 0 from the bottom: 0, 4, 8, 12, then 16, the active pallet.
+        for (lower, upper) in [(0u32, 4u32), (4, 8), (8, 12), (12, 16)] {
+            let expect = if relief.is_none() && upper != 16 { 8 } else { 16 };
+            let pairs = cell.pallet_contact_subshapes(lower, upper);
+            assert_eq!(pairs.len(), expect, "relief {relief:?}, pallets {lower}/{upper}: {pairs:?}");
+            let plate_on_tops = pairs.iter().filter(|&&(l, u)| NEST_WALLS.contains(&l) && u == BASE_PLATE).count();
+            let band_in_nest = pairs.iter().filter(|&&(l, u)| NEST_WALLS.contains(&l) && BAND_WALLS.contains(&u)).count();
+            assert_eq!((plate_on_tops, band_in_nest), (4, expect - 4), "relief {relief:?}, pallets {lower}/{upper}: {pairs:?}");
+        }
+    }
+}
+
 #[test]
 fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();

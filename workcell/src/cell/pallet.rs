@@ -18,17 +18,21 @@ pub struct NestSphere {
     pub radius_m: f64,
 }
 
-/// The pallet's collision shape (shared by all pallets: the shape is immutable).
-pub fn pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
-    SharedShape::compound(pallet_parts(p, nesting_pitch_m))
+/// The shape of a pallet in a stack (shared by all of them: the shape is immutable): its band's
+/// corners relieved by `band_corner_relief_m` (see `pallet_parts`).
+pub fn stacked_pallet_shape(p: &PalletConfig, nesting_pitch_m: f64) -> SharedShape {
+    SharedShape::compound(pallet_parts(p, nesting_pitch_m, p.band_corner_relief_m))
 }
 
-/// The active pallet's shape: the pallet's parts and its nesting-noise spheres in one compound.
-/// One collider instead of one per sphere: a single pair with the nest below (one BVH traversal,
-/// and the sphere contacts on a band face are clustered with that face's other contacts) instead
-/// of up to 60 ball-compound pairs, each with its own manifold and constraint.
-pub fn worn_pallet_shape(p: &PalletConfig, nesting_pitch_m: f64, spheres: &[NestSphere]) -> SharedShape {
-    let mut parts = pallet_parts(p, nesting_pitch_m);
+/// The active pallet's shape: the band with square corners, and the episode's nesting-noise
+/// spheres (none in `smooth`), in one compound. The corners stay square on the pallet whose
+/// seat is measured, so relieving the stacked pallets' corners for speed leaves the physics of
+/// the seat as it was. One collider instead of one per sphere: a single pair with the nest below
+/// (one BVH traversal, and the sphere contacts on a band face are clustered with that face's
+/// other contacts) instead of up to 60 ball-compound pairs, each with its own manifold and
+/// constraint.
+pub fn active_pallet_shape(p: &PalletConfig, nesting_pitch_m: f64, spheres: &[NestSphere]) -> SharedShape {
+    let mut parts = pallet_parts(p, nesting_pitch_m, 0.0);
     parts.extend(spheres.iter().map(|s| {
         let [x, y, z] = s.centre;
         (Pose::from_translation(Vector::new(x as Real, y as Real, z as Real)), SharedShape::ball(s.radius_m as Real))
@@ -37,7 +41,13 @@ pub fn worn_pallet_shape(p: &PalletConfig, nesting_pitch_m: f64, spheres: &[Nest
 }
 
 /// The sub-shapes of the pallet, in its local frame.
-fn pallet_parts(p: &PalletConfig, nesting_pitch_m: f64) -> Vec<(Pose, SharedShape)> {
+///
+/// Each band wall stops `relief` short of the band's outer corners, so it meets only the nest
+/// wall it faces: with square corners, both ends of every band wall lie within the contact
+/// prediction distance of the two nest walls beside it (1 mm of clearance), and half of a nested
+/// pair's 16 sub-shape pairs are those corners, each with its own manifold. The walls still
+/// overlap inside the corner, so the band stays a closed ring.
+fn pallet_parts(p: &PalletConfig, nesting_pitch_m: f64, relief: f64) -> Vec<(Pose, SharedShape)> {
     let h = p.band_height_m;
     let (fx, fy) = (p.footprint_m[0] / 2.0, p.footprint_m[1] / 2.0);
     let (bx, by) = band_half_extents(p);
@@ -45,37 +55,32 @@ fn pallet_parts(p: &PalletConfig, nesting_pitch_m: f64) -> Vec<(Pose, SharedShap
     let v = |x: f64, y: f64, z: f64| Vector::new(x as Real, y as Real, z as Real);
     let mut parts: Vec<(Pose, SharedShape)> = Vec::with_capacity(10);
 
-    // The band: four walls with a lead-in chamfer at the bottom of the outer face, straight above
-    // it, and a vertical inner face.
-    for sx in [-1.0, 1.0] {
+    // The band: four walls, each with a lead-in chamfer at the bottom of its outer face,
+    // straight above it, and a vertical inner face. Each is described in its own axes (`across`
+    // from the centre to its outer face, `along` that face) and mapped into the pallet's frame
+    // by `to_xyz`.
+    let band_wall = |across: f64, along: f64, to_xyz: &dyn Fn(f64, f64, f64) -> Vector| -> SharedShape {
+        let reach = along - relief; // the outer face stops short of the corners
+        let low = along - relief.max(tp); // and its lower edge, set in by the chamfer
         let pts = [
-            v(sx * bx, -by, h),
-            v(sx * bx, by, h),
-            v(sx * bx, -by, th),
-            v(sx * bx, by, th),
-            v(sx * (bx - tp), -(by - tp), 0.0),
-            v(sx * (bx - tp), by - tp, 0.0),
-            v(sx * (bx - t), -(by - t), h),
-            v(sx * (bx - t), by - t, h),
-            v(sx * (bx - t), -(by - t), 0.0),
-            v(sx * (bx - t), by - t, 0.0),
+            to_xyz(across, -reach, h),
+            to_xyz(across, reach, h),
+            to_xyz(across, -reach, th),
+            to_xyz(across, reach, th),
+            to_xyz(across - tp, -low, 0.0),
+            to_xyz(across - tp, low, 0.0),
+            to_xyz(across - t, -(along - t), h),
+            to_xyz(across - t, along - t, h),
+            to_xyz(across - t, -(along - t), 0.0),
+            to_xyz(across - t, along - t, 0.0),
         ];
-        parts.push((Pose::IDENTITY, SharedShape::convex_hull(&pts).expect("band wall hull")));
+        SharedShape::convex_hull(&pts).expect("band wall hull")
+    };
+    for sx in [-1.0, 1.0] {
+        parts.push((Pose::IDENTITY, band_wall(bx, by, &|a, b, z| v(sx * a, b, z))));
     }
     for sy in [-1.0, 1.0] {
-        let pts = [
-            v(-bx, sy * by, h),
-            v(bx, sy * by, h),
-            v(-bx, sy * by, th),
-            v(bx, sy * by, th),
-            v(-(bx - tp), sy * (by - tp), 0.0),
-            v(bx - tp, sy * (by - tp), 0.0),
-            v(-(bx - t), sy * (by - t), h),
-            v(bx - t, sy * (by - t), h),
-            v(-(bx - t), sy * (by - t), 0.0),
-            v(bx - t, sy * (by - t), 0.0),
-        ];
-        parts.push((Pose::IDENTITY, SharedShape::convex_hull(&pts).expect("band wall hull")));
+        parts.push((Pose::IDENTITY, band_wall(by, bx, &|a, b, z| v(b, sy * a, z))));
     }
 
     // The base plate over the whole footprint.

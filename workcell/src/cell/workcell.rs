@@ -78,7 +78,11 @@ struct Link {
 pub struct Workcell {
     cfg: WorkcellConfig,
     world: PhysicsWorld,
+    /// The stacked pallets' shape (`pallet::stacked_pallet_shape`), and the mass properties of
+    /// the stacked and of the active pallet.
     pallet_shape: SharedShape,
+    stacked_mprops: MassProperties,
+    active_mprops: MassProperties,
     drive: ArmDrive,
     pallets: Vec<RigidBodyHandle>,
     pallet_colliders: Vec<ColliderHandle>,
@@ -176,11 +180,20 @@ impl Workcell {
             ..Default::default()
         };
         let drive = ArmDrive::new(arm, limits, DriveConfig::default());
-        let pallet_shape = pallet::pallet_shape(&cfg.pallet, cfg.layout.nesting_pitch_m);
+        let pitch = cfg.layout.nesting_pitch_m;
+        let pallet_shape = pallet::stacked_pallet_shape(&cfg.pallet, pitch);
+        let mass = |shape: &SharedShape| {
+            let mut m = shape.mass_properties(1.0);
+            m.set_mass(cfg.pallet.mass_kg as Real, true);
+            m
+        };
+        let (stacked_mprops, active_mprops) = (mass(&pallet_shape), mass(&pallet::active_pallet_shape(&cfg.pallet, pitch, &[])));
         let mut cell = Self {
             cfg,
             world: PhysicsWorld::default(),
             pallet_shape,
+            stacked_mprops,
+            active_mprops,
             drive,
             pallets: Vec::new(),
             pallet_colliders: Vec::new(),
@@ -296,8 +309,6 @@ impl Workcell {
         // Pallets: on the place stack those visited before the active one, the rest on the pick
         // stack with their column's pose noise.
         let placed = layout::pallets_already_placed(&cfg.layout, spec.active);
-        let mut pallet_mprops = self.pallet_shape.mass_properties(1.0);
-        pallet_mprops.set_mass(cfg.pallet.mass_kg as Real, true);
         self.pallets.clear();
         self.pallet_colliders.clear();
         self.start_poses.clear();
@@ -321,17 +332,17 @@ impl Workcell {
             // asleep get no contacts and sink through one another when woken; putting them to
             // sleep by hand trips rapier's island bookkeeping.)
             world.bodies[body].activation_mut().time_until_sleep = cfg.solver.time_until_sleep_s as Real;
-            // The active pallet's nesting-noise spheres are part of its compound (one pair with
-            // the nest below instead of one per sphere). Its mass properties stay those of the
-            // plain pallet: the spheres used to be massless colliders of their own.
-            let shape = if i == spec.active && !spec.spheres.is_empty() {
-                pallet::worn_pallet_shape(&cfg.pallet, cfg.layout.nesting_pitch_m, &spec.spheres)
+            // The active pallet: square band corners and the nesting-noise spheres in its
+            // compound (`pallet::active_pallet_shape`). Its mass properties are those of the
+            // pallet without spheres: the spheres used to be massless colliders of their own.
+            let (shape, mprops) = if i == spec.active {
+                (pallet::active_pallet_shape(&cfg.pallet, cfg.layout.nesting_pitch_m, &spec.spheres), self.active_mprops)
             } else {
-                self.pallet_shape.clone()
+                (self.pallet_shape.clone(), self.stacked_mprops)
             };
             let collider = world.insert_collider(
                 ColliderBuilder::new(shape)
-                    .mass_properties(pallet_mprops)
+                    .mass_properties(mprops)
                     .friction(spec.frictions[i as usize] as Real)
                     .collision_groups(groups::pallets())
                     .user_data(Part::Pallet(i as u8).encode()),
@@ -836,6 +847,25 @@ impl Workcell {
                 }
             }
         }
+        out
+    }
+
+    /// The sub-shape pairs (pallet `a`'s part, pallet `b`'s part) through which pallets `a` and `b`
+    /// hold contact points, speculative ones within the prediction distance included: each is
+    /// a manifold the narrow phase updates and the solver constrains while the two are awake.
+    pub fn pallet_contact_subshapes(&self, a: u32, b: u32) -> Vec<(u32, u32)> {
+        let (ha, hb) = (self.pallet_colliders[a as usize], self.pallet_colliders[b as usize]);
+        let Some(pair) = self.world.narrow_phase.contact_pair(ha, hb) else { return Vec::new() };
+        let PairContacts::Rigid(r) = &pair.contacts else { return Vec::new() };
+        let a_first = pair.collider1 == ha;
+        let mut out: Vec<(u32, u32)> = r
+            .manifolds
+            .iter()
+            .filter(|m| !m.points.is_empty())
+            .map(|m| if a_first { (m.subshape1, m.subshape2) } else { (m.subshape2, m.subshape1) })
+            .collect();
+        out.sort_unstable();
+        out.dedup();
         out
     }
 
