@@ -133,250 +133,250 @@
     </body>
     <body name="pallet1" pos="0.276225 0.803275 0.53">
       <freejoint/>
-      <geom name="pallet1_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet1_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet1_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet2" pos="0.866775 0.803275 0.53">
       <freejoint/>
-      <geom name="pallet2_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet2_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet2_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet3" pos="0.276225 1.425575 0.53">
       <freejoint/>
-      <geom name="pallet3_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet3_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet3_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet4" pos="0.866775 1.425575 0.53">
       <freejoint/>
-      <geom name="pallet4_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet4_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet4_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet5" pos="0.276225 0.803275 0.6443">
       <freejoint/>
-      <geom name="pallet5_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet5_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet5_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet6" pos="0.866775 0.803275 0.6443">
       <freejoint/>
-      <geom name="pallet6_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet6_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet6_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet7" pos="0.276225 1.425575 0.6443">
       <freejoint/>
-      <geom name="pallet7_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet7_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet7_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet8" pos="0.866775 1.425575 0.6443">
       <freejoint/>
-      <geom name="pallet8_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet8_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet8_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet9" pos="0.276225 0.803275 0.7586">
       <freejoint/>
-      <geom name="pallet9_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet9_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet9_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet10" pos="0.866775 0.803275 0.7586">
       <freejoint/>
-      <geom name="pallet10_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet10_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet10_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet11" pos="0.276225 1.425575 0.7586">
       <freejoint/>
-      <geom name="pallet11_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet11_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet11_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet12" pos="0.866775 1.425575 0.7586">
       <freejoint/>
-      <geom name="pallet12_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet12_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet12_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet13" pos="0.276225 0.803275 0.8729">
       <freejoint/>
-      <geom name="pallet13_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet13_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet13_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet14" pos="0.866775 0.803275 0.8729">
       <freejoint/>
-      <geom name="pallet14_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet14_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet14_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet15" pos="0.276225 1.425575 0.8729">
       <freejoint/>
-      <geom name="pallet15_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet15_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet15_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet16" pos="0.866775 1.425575 0.8729">
       <freejoint/>
-      <geom name="pallet16_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet16_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet16_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet17" pos="0.866775 0.803275 0.9872">
       <freejoint/>
-      <geom name="pallet17_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet17_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet17_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet18" pos="0.276225 1.425575 0.9872">
       <freejoint/>
-      <geom name="pallet18_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet18_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet18_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
     <body name="pallet19" pos="0.866775 1.425575 0.9872">
       <freejoint/>
-      <geom name="pallet19_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.277625 0.0125" mass="0.105419" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_2" type="box" pos="0 -0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_3" type="box" pos="0 0.276125 0.0125" size="0.258575 0.0075 0.0125" mass="0.0981852" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.58911" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.515577" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.453956" friction="0.5" contype="2" conaffinity="15"/>
-      <geom name="pallet19_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0646162" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_0" type="box" pos="-0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_1" type="box" pos="0.257075 0 0.0125" size="0.0075 0.283625 0.0125" mass="0.107501" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_2" type="box" pos="0 -0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_3" type="box" pos="0 0.276125 0.0125" size="0.264575 0.0075 0.0125" mass="0.100281" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_4" type="box" pos="0 0 0.0325" size="0.282575 0.301625 0.0075" mass="2.5844" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_5" type="box" pos="-0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_6" type="box" pos="0.274075 0 0.08965" size="0.0085 0.301625 0.04965" mass="0.514639" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_7" type="box" pos="0 -0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_8" type="box" pos="0 0.293125 0.08965" size="0.265575 0.0085 0.04965" mass="0.45313" friction="0.5" contype="2" conaffinity="15"/>
+      <geom name="pallet19_9" type="cylinder" pos="0 0 0.0725" size="0.025 0.0325" mass="0.0644986" friction="0.5" contype="2" conaffinity="15"/>
     </body>
   </worldbody>
   <actuator>

@@ -87,8 +87,10 @@ pub struct PalletConfig {
     pub band_taper_height_m: f64,
     /// How far each band wall's outer face stops short of the band's outer corners on the
     /// stacked pallets (moulded pallets' corners are rounded; the active pallet keeps square
-    /// corners, `cell::pallet::active_pallet_shape`). More than the contact prediction distance
-    /// less the clearance, so a band wall never meets the nest walls beside the one it faces.
+    /// corners, `cell::pallet::active_pallet_shape`). Above the contact prediction distance less
+    /// the clearance (3 mm), a band wall no longer meets the nest walls beside the one it faces:
+    /// 0.006 gave about 5% more env steps/s in `pnp bench env` (docs/workcell.md, "Speed,
+    /// session 16"). Off (0) by default: it changes the stacks every episode picks from.
     pub band_corner_relief_m: f64,
     pub boss_diameter_m: f64,
     pub boss_height_m: f64,
@@ -110,7 +112,7 @@ impl Default for PalletConfig {
             band_clearance_m: 0.001,
             band_taper_m: 0.008,
             band_taper_height_m: 0.010,
-            band_corner_relief_m: 0.006,
+            band_corner_relief_m: 0.0,
             boss_diameter_m: 0.050,
             boss_height_m: 0.065,
             mass_kg: 5.0,

@@ -74,11 +74,11 @@ const NEST_WALLS: std::ops::Range<u32> = 5..9;
 #[test]
 fn a_stacked_band_wall_meets_only_the_nest_wall_it_faces() {
     // In a column at rest, a pallet touches the one below through its plate on the four wall
-    // tops and each band wall on the one nest wall it faces: eight sub-shape pairs. With square
-    // band corners, each band wall's ends also lie within the prediction distance of the two
-    // nest walls beside it, and the pair holds sixteen: so it does for the active pallet, whose
-    // corners stay square, and for every pallet with the relief set to 0.
-    for relief in [None, Some(0.0)] {
+    // tops and each band wall on the one nest wall it faces: eight sub-shape pairs, once the
+    // band's corners are relieved. With square corners (the default, and always the active
+    // pallet's), each band wall's ends also lie within the prediction distance of the two nest
+    // walls beside it, and the pair holds sixteen.
+    for relief in [Some(0.006), None] {
         let mut cfg = WorkcellConfig::scenario("smooth").unwrap();
         if let Some(r) = relief {
             cfg.pallet.band_corner_relief_m = r;
@@ -88,7 +88,7 @@ fn a_stacked_band_wall_meets_only_the_nest_wall_it_faces() {
         idle(&mut cell, 2);
         // Column 0 from the bottom: 0, 4, 8, 12, then 16, the active pallet.
         for (lower, upper) in [(0u32, 4u32), (4, 8), (8, 12), (12, 16)] {
-            let expect = if relief.is_none() && upper != 16 { 8 } else { 16 };
+            let expect = if relief.is_some() && upper != 16 { 8 } else { 16 };
             let pairs = cell.pallet_contact_subshapes(lower, upper);
             assert_eq!(pairs.len(), expect, "relief {relief:?}, pallets {lower}/{upper}: {pairs:?}");
             let plate_on_tops = pairs.iter().filter(|&&(l, u)| NEST_WALLS.contains(&l) && u == BASE_PLATE).count();
