@@ -78,9 +78,10 @@ struct Link {
 pub struct Workcell {
     cfg: WorkcellConfig,
     world: PhysicsWorld,
-    /// The stacked pallets' shape (`pallet::stacked_pallet_shape`), and the mass properties of
-    /// the stacked and of the active pallet.
+    /// The stacked pallets' shape (`pallet::stacked_pallet_shape`), the active pallet's without
+    /// spheres (`pallet::active_pallet_shape`), and the mass properties of each.
     pallet_shape: SharedShape,
+    active_shape: SharedShape,
     stacked_mprops: MassProperties,
     active_mprops: MassProperties,
     drive: ArmDrive,
@@ -187,11 +188,13 @@ impl Workcell {
             m.set_mass(cfg.pallet.mass_kg as Real, true);
             m
         };
-        let (stacked_mprops, active_mprops) = (mass(&pallet_shape), mass(&pallet::active_pallet_shape(&cfg.pallet, pitch, &[])));
+        let active_shape = pallet::active_pallet_shape(&cfg.pallet, pitch, &[]);
+        let (stacked_mprops, active_mprops) = (mass(&pallet_shape), mass(&active_shape));
         let mut cell = Self {
             cfg,
             world: PhysicsWorld::default(),
             pallet_shape,
+            active_shape,
             stacked_mprops,
             active_mprops,
             drive,
@@ -335,8 +338,10 @@ impl Workcell {
             // The active pallet: square band corners and the nesting-noise spheres in its
             // compound (`pallet::active_pallet_shape`). Its mass properties are those of the
             // pallet without spheres: the spheres used to be massless colliders of their own.
-            let (shape, mprops) = if i == spec.active {
+            let (shape, mprops) = if i == spec.active && !spec.spheres.is_empty() {
                 (pallet::active_pallet_shape(&cfg.pallet, cfg.layout.nesting_pitch_m, &spec.spheres), self.active_mprops)
+            } else if i == spec.active {
+                (self.active_shape.clone(), self.active_mprops)
             } else {
                 (self.pallet_shape.clone(), self.stacked_mprops)
             };
