@@ -477,7 +477,7 @@ fn run(cli: Cli) -> Result<()> {
                 let mut lines = String::new();
                 for (i, o) in outcomes.iter().enumerate() {
                     let mut v = serde_json::to_value(o)?;
-                    v["seed"] = seed.wrapping_add(i as u64).into();
+                    v["seed"] = pnp_common::env::episode_seed(seed, i as u64).into();
                     lines.push_str(&serde_json::to_string(&v)?);
                     lines.push('\n');
                 }

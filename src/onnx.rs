@@ -290,7 +290,7 @@ pub fn record_samples(policy: &Path, cell: &WorkcellConfig, steps: usize, seed: 
     let (mut all_obs, mut all_act) = (Vec::with_capacity(steps * d), Vec::with_capacity(steps * pnp_workcell::task::ACT_DIM));
     let mut episode = 0u64;
     let reset = |env: &mut pnp_workcell::task::PnpEnv, e: u64, raw: &mut [f32]| -> Result<()> {
-        env.reset(seed.wrapping_add(e), pnp_workcell::task::ResetOptions { start: pnp_workcell::task::EpisodeStart::Home, ..Default::default() })?;
+        env.reset(pnp_common::env::episode_seed(seed, e), pnp_workcell::task::ResetOptions { start: pnp_workcell::task::EpisodeStart::Home, ..Default::default() })?;
         env.observe(raw);
         Ok(())
     };

@@ -1,5 +1,5 @@
 //! AIRL on the reaching task from the optimal controller's demonstrations, one line per round.
-//! `cargo run --release -p pnp-discriminator --example reach_airl -- [seed] [rounds]`
+//! `cargo run --release -p pnp-cluster --example reach_airl -- [seed] [rounds]`
 use pnp_cluster::rounds::reach::{reach_airl_config, reach_expert_demos};
 use pnp_discriminator::eval::pearson;
 use pnp_cluster::rounds::train_airl;
@@ -27,7 +27,7 @@ fn main() -> anyhow::Result<()> {
     if let Ok(v) = std::env::var("CAP") { acfg.gen_replay_buffer_capacity = v.parse()?; }
     if let Ok(v) = std::env::var("BATCH") { acfg.demo_batch_size = v.parse()?; }
     let mut airl = Airl::new(acfg, vec![("reach".into(), demos)], seed + 7, tch::Device::Cpu)?;
-    let mut col = Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], seed + 100);
+    let mut col = Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], seed + 100)?;
     let mut rng = LearnerRng::seed_from_u64(4242);
     let held: Vec<Vec<f32>> = (0..1000).map(|_| env.random_obs(&mut rng)).collect();
     let held_flat: Vec<f32> = held.iter().flatten().copied().collect();
@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<()> {
             pearson(&g, &truth)
         );
     })?;
-    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999);
+    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999)?;
     let g = airl.learned_reward("reach", &held_flat, &[])?;
     println!("eval {:?} pearson {:.3} in {:.1}s", ev, pearson(&g, &truth), t0.elapsed().as_secs_f64());
     Ok(())

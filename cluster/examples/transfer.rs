@@ -27,38 +27,38 @@ fn main() -> anyhow::Result<()> {
     let rounds = 30;
     let mut generator = Ppo::new(cfg.clone(), 4, 2, seed, (rounds * cfg.batch_size()) as u64, tch::Device::Cpu)?;
     let mut airl = Airl::new(reach_airl_config(cfg.gamma), vec![("reach".into(), demos)], seed + 7, tch::Device::Cpu)?;
-    let mut col = Collector::new(vec![Reach::new(nominal.clone()); cfg.num_envs], seed + 100);
+    let mut col = Collector::new(vec![Reach::new(nominal.clone()); cfg.num_envs], seed + 100)?;
     train_airl(&mut generator, &mut col, &mut airl, "reach", rounds, |_, _, _| {})?;
-    let gen_nominal = evaluate(&generator, &mut Reach::new(nominal.clone()), 200, 999);
-    let gen_changed = evaluate(&generator, &mut Reach::new(changed.clone()), 200, 999);
+    let gen_nominal = evaluate(&generator, &mut Reach::new(nominal.clone()), 200, 999)?;
+    let gen_changed = evaluate(&generator, &mut Reach::new(changed.clone()), 200, 999)?;
 
     // Stage 2: fresh PPO in the changed task, on the true reward or on g(s') alone.
     let run = |use_g: bool| -> anyhow::Result<pnp_learner::rollout::EvalReport> {
         let mut ppo = Ppo::new(cfg.clone(), 4, 2, seed + 50, ppo_steps, tch::Device::Cpu)?;
-        let mut col = Collector::new(vec![Reach::new(changed.clone()); cfg.num_envs], seed + 200);
+        let mut col = Collector::new(vec![Reach::new(changed.clone()); cfg.num_envs], seed + 200)?;
         if use_g {
             train(&mut ppo, &mut col, ppo_steps, |_, buf| {
                 buf.rewards = airl.learned_reward("reach", &buf.next_obs, &[]).expect("phase exists");
-            }, |_, _| true);
+            }, |_, _| true)?;
         } else {
-            train(&mut ppo, &mut col, ppo_steps, env_reward, |_, _| true);
+            train(&mut ppo, &mut col, ppo_steps, env_reward, |_, _| true)?;
         }
-        Ok(evaluate(&ppo, &mut Reach::new(changed.clone()), 200, 999))
+        Ok(evaluate(&ppo, &mut Reach::new(changed.clone()), 200, 999)?)
     };
     let on_true = run(false)?;
     let on_g = run(true)?;
     let expert_in = |cfg: &ReachConfig| {
+        use pnp_common::env::{episode_seed, Env};
         let mut env = Reach::new(cfg.clone());
-        let mut rng = pnp_common::rng::LearnerRng::seed_from_u64(999);
         let (mut ret, mut succ) = (0.0, 0);
-        for _ in 0..200 {
-            use pnp_learner::env::Env;
-            let mut obs = env.reset(&mut rng);
+        let mut obs = vec![0f32; 4];
+        for i in 0..200 {
+            let Ok(()) = env.reset(episode_seed(999, i), &mut obs);
             loop {
-                let out = env.step(&env.expert_action(&obs));
+                let a = env.expert_action(&obs);
+                let Ok(out) = env.step(&a, &mut obs);
                 ret += out.reward as f64;
-                obs = out.obs;
-                if out.truncated {
+                if out.end.is_over() {
                     succ += out.success as usize;
                     break;
                 }

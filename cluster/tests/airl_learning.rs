@@ -7,7 +7,7 @@ use pnp_discriminator::eval::pearson;
 use pnp_cluster::rounds::{train_airl, RoundLog};
 use pnp_discriminator::trainer::relabel_by_phase;
 use pnp_discriminator::{Airl, AirlConfig, Transitions};
-use pnp_learner::env::Env;
+use pnp_common::env::Env;
 use pnp_common::rng::LearnerRng;
 use pnp_learner::rollout::{evaluate, Collector};
 use pnp_learner::tasks::reach::{ppo_config, Reach, ReachConfig};
@@ -22,7 +22,9 @@ fn layout() -> ObsLayout {
 /// whose deterministic success rate is at least 0.9 (200 held-out episodes), and a state-only
 /// g(s) whose Pearson correlation with the true reward (minus the distance) on 1,000 held-out
 /// uniformly drawn states is at least 0.9. Measured (seeds 1 to 4 of the `reach_airl` example,
-/// seed 1 being this test): success 1.0, 1.0, 0.93, 1.0; r 0.955, 0.975, 0.978, 0.952.
+/// seed 1 being this test; the tasks reset from per-episode seeds, decision 080): success 1.0,
+/// 1.0, 1.0, 1.0; r 0.980, 0.969, 0.961, 0.984. (With one reset stream, before: success 1.0, 1.0,
+/// 0.93, 1.0; r 0.955, 0.975, 0.978, 0.952.)
 #[test]
 fn airl_recovers_reach_reward_and_policy() {
     tch::set_num_threads(1);
@@ -33,11 +35,11 @@ fn airl_recovers_reach_reward_and_policy() {
     let rounds = 30;
     let mut ppo = Ppo::new(cfg.clone(), 4, 2, 1, (rounds * cfg.batch_size()) as u64, tch::Device::Cpu).unwrap();
     let mut airl = Airl::new(reach_airl_config(cfg.gamma), vec![("reach".into(), demos)], 8, tch::Device::Cpu).unwrap();
-    let mut col = Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], 101);
+    let mut col = Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], 101).unwrap();
     let log = train_airl(&mut ppo, &mut col, &mut airl, "reach", rounds, |_, _, _| {}).unwrap();
     assert_eq!(ppo.counters.num_timesteps, 61_440);
 
-    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999);
+    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999).unwrap();
     let mut rng = LearnerRng::seed_from_u64(4242);
     let held: Vec<Vec<f32>> = (0..1000).map(|_| env.random_obs(&mut rng)).collect();
     let flat: Vec<f32> = held.iter().flatten().copied().collect();
@@ -64,7 +66,7 @@ fn small_setup_with(seed: u64, learn_offset: bool) -> (Ppo, Airl, Collector<Reac
     airl_cfg.reward_net.normalize_input = true;
     airl_cfg.learn_offset = learn_offset;
     let airl = Airl::new(airl_cfg, vec![("reach".into(), reach_expert_demos(&mut env, 3, 5))], seed + 1, tch::Device::Cpu).unwrap();
-    let col = Collector::new(vec![Reach::new(ReachConfig::default()); 2], seed + 2);
+    let col = Collector::new(vec![Reach::new(ReachConfig::default()); 2], seed + 2).unwrap();
     (ppo, airl, col)
 }
 

@@ -6,6 +6,7 @@ pub mod action;
 pub mod assignment;
 pub mod atomic_file;
 pub mod dataset;
+pub mod env;
 pub mod device;
 pub mod layout;
 pub mod nets;

@@ -9,7 +9,7 @@
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pnp_workcell::config::{EpisodeMode, WorkcellConfig};
 use pnp_workcell::expert::{Expert, ExpertConfig};
-use pnp_workcell::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions, StepInfo, VecEnv, obs};
+use pnp_workcell::task::{ACT_DIM, EpisodeStart, PnpEnv, ResetOptions, StepInfo, VecEnv, obs, vec_env};
 use pnp_workcell::CellError;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
@@ -193,16 +193,17 @@ impl Cell {
     }
 }
 
-/// K workcells stepped together with same-step autoreset (`pnp_workcell::task::VecEnv`): episode j
-/// of workcell i runs with seed `seed + i + K * j`.
+/// K workcells stepped together with same-step autoreset (`pnp_common::env::VecEnv`, as the
+/// actors step them): episode j of workcell i runs with seed
+/// `pnp_common::env::training_seed(seed, i, j)` = `seed + i + 0x9E3779B9 * j`.
 #[pyclass(module = "pnp_gym._core")]
 struct VecCell {
     envs: VecEnv,
     experts: Vec<Expert>,
-    obs: Vec<f32>,
     rewards: Vec<f32>,
     terminated: Vec<bool>,
     truncated: Vec<bool>,
+    infos: Vec<StepInfo>,
     reset_once: bool,
 }
 
@@ -221,15 +222,15 @@ impl VecCell {
     ) -> PyResult<Self> {
         let cfg = cell_config(scenario, layout, action_mode, episode_mode)?;
         let ecfg = expert_config(expert)?;
-        let envs = VecEnv::new(&cfg, num_envs, seed).map_err(cell_error)?;
+        let envs = vec_env(&cfg, num_envs, EpisodeStart::Home, seed).map_err(cell_error)?;
         let k = envs.len();
         Ok(Self {
-            obs: vec![0.0; k * envs.obs_dim()],
             envs,
             experts: (0..k).map(|_| Expert::new(ecfg.clone())).collect(),
             rewards: vec![0.0; k],
             terminated: vec![false; k],
             truncated: vec![false; k],
+            infos: vec![StepInfo::default(); k],
             reset_once: false,
         })
     }
@@ -246,14 +247,12 @@ impl VecCell {
     /// Resets every workcell (with a new base seed, if given) and returns the observations [K, d].
     #[pyo3(signature = (seed = None))]
     fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        if let Some(s) = seed {
-            self.envs.reseed(s);
-        }
-        let (envs, experts, obs) = (&mut self.envs, &mut self.experts, &mut self.obs);
+        let first = seed.unwrap_or(self.envs.first_seed());
+        let (envs, experts) = (&mut self.envs, &mut self.experts);
         py.detach(|| {
-            envs.reset(obs)?;
+            envs.reset(first)?;
             for (x, e) in experts.iter_mut().zip(envs.envs()) {
-                x.reset(e);
+                x.reset(&e.env);
             }
             Ok::<_, CellError>(())
         })
@@ -287,21 +286,22 @@ impl VecCell {
             return Err(PyValueError::new_err(format!("actions have shape {shape:?}, expected [{k}, {ACT_DIM}]")));
         }
         let a = actions.as_slice()?.to_vec();
-        let (envs, experts, obs, rewards, terminated, truncated) =
-            (&mut self.envs, &mut self.experts, &mut self.obs, &mut self.rewards, &mut self.terminated, &mut self.truncated);
+        let (envs, experts, rewards, terminated, truncated, infos) =
+            (&mut self.envs, &mut self.experts, &mut self.rewards, &mut self.terminated, &mut self.truncated, &mut self.infos);
         py.detach(|| {
-            envs.step(&a, obs, rewards, terminated, truncated)?;
-            for (i, x) in experts.iter_mut().enumerate() {
-                if envs.done[i] {
-                    x.reset(&envs.envs()[i]);
+            let steps = envs.step(&a)?;
+            for (i, s) in steps.iter().enumerate() {
+                (rewards[i], terminated[i], truncated[i], infos[i]) = (s.reward, s.end.terminated(), s.end.truncated(), s.info);
+                if s.end.is_over() {
+                    experts[i].reset(&envs.envs()[i].env);
                 }
             }
             Ok::<_, CellError>(())
         })
         .map_err(cell_error)?;
         let d = self.envs.obs_dim();
-        let infos = self.envs.infos.iter().map(|i| info_dict(py, i)).collect::<PyResult<Vec<_>>>()?;
-        let final_obs = self.envs.final_obs.clone().into_pyarray(py).reshape([k, d])?;
+        let infos = self.infos.iter().map(|i| info_dict(py, i)).collect::<PyResult<Vec<_>>>()?;
+        let final_obs = self.envs.final_obs().to_vec().into_pyarray(py).reshape([k, d])?;
         Ok((
             self.observations(py)?,
             self.rewards.clone().into_pyarray(py),
@@ -321,7 +321,7 @@ impl VecCell {
         let k = self.envs.len();
         let mut out = Vec::with_capacity(k * ACT_DIM);
         for (x, e) in self.experts.iter_mut().zip(self.envs.envs()) {
-            out.extend_from_slice(&x.act(e));
+            out.extend_from_slice(&x.act(&e.env));
         }
         out.into_pyarray(py).reshape([k, ACT_DIM])
     }
@@ -329,7 +329,7 @@ impl VecCell {
 
 impl VecCell {
     fn observations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        self.obs.clone().into_pyarray(py).reshape([self.envs.len(), self.envs.obs_dim()])
+        self.envs.obs().to_vec().into_pyarray(py).reshape([self.envs.len(), self.envs.obs_dim()])
     }
 }
 

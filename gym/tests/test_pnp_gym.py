@@ -109,7 +109,7 @@ def test_the_vector_env_runs_the_single_envs_episodes_with_sb3_autoreset():
     expert = pnp_gym.Expert(venv)
     obs = venv.reset()
     singles = [pnp_gym.PalletPnPEnv("worn") for _ in range(k)]
-    # Episode j of workcell i has seed base + i + k * j.
+    # Episode j of workcell i has seed base + i + 0x9E3779B9 * j, as the actors seed theirs.
     for i, env in enumerate(singles):
         first, _ = env.reset(seed=base + i)
         np.testing.assert_array_equal(obs[i], first)
@@ -128,7 +128,7 @@ def test_the_vector_env_runs_the_single_envs_episodes_with_sb3_autoreset():
                 np.testing.assert_array_equal(infos[i]["terminal_observation"], want_obs)
                 assert infos[i]["TimeLimit.truncated"] == (trunc and not term)
                 ended[i] += 1
-                next_obs, _ = env.reset(seed=base + i + k * ended[i])
+                next_obs, _ = env.reset(seed=base + i + 0x9E3779B9 * ended[i])
                 np.testing.assert_array_equal(obs[i], next_obs)
             else:
                 np.testing.assert_array_equal(obs[i], want_obs)

@@ -11,7 +11,7 @@ fn main() -> anyhow::Result<()> {
     tch::set_num_threads(1);
     let cfg = pnp_learner::tasks::reach::ppo_config();
     let mut ppo = Ppo::new(cfg.clone(), 4, 2, seed, steps, tch::Device::Cpu)?;
-    let mut col = Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], seed + 100);
+    let mut col = Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], seed + 100)?;
     let t0 = std::time::Instant::now();
     train::train(&mut ppo, &mut col, steps, train::env_reward, |p, row| {
         println!(
@@ -21,8 +21,8 @@ fn main() -> anyhow::Result<()> {
         );
         let _ = p;
         true
-    });
-    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999);
+    })?;
+    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999)?;
     println!("eval {:?} in {:.1}s", ev, t0.elapsed().as_secs_f64());
     let _ = PpoConfig::default();
     Ok(())

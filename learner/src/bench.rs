@@ -364,7 +364,7 @@ pub fn pendulum_speed(target: f64, max_steps: u64, threads: i32, seed: u64, with
     tch::set_num_threads(threads);
     let cfg = ppo_config();
     let mut ppo = Ppo::new(cfg.clone(), 3, 1, seed, max_steps, tch::Device::Cpu)?;
-    let mut col = Collector::new(vec![Pendulum::default(); cfg.num_envs], seed + 1);
+    let mut col = Collector::new(vec![Pendulum::default(); cfg.num_envs], seed + 1)?;
     let t0 = Instant::now();
     let mut reached = None;
     let mut last = f64::NAN;
@@ -375,7 +375,7 @@ pub fn pendulum_speed(target: f64, max_steps: u64, threads: i32, seed: u64, with
             return false;
         }
         true
-    });
+    })?;
     let ours = serde_json::json!({
         "seconds_to_target": reached.map(|r| r.0), "steps_to_target": reached.map(|r| r.1),
         "last_rollout_mean_return": last, "total_seconds": t0.elapsed().as_secs_f64(),

@@ -10,7 +10,6 @@ pub mod bc;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;
-pub mod env;
 pub mod gae;
 pub mod normalize;
 pub mod parity;

@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::RolloutBuffer;
-use crate::env::Env;
 use crate::ppo::{Ppo, UpdateStats};
 use crate::rollout::Collector;
+use pnp_common::env::Env;
 
 /// One row per update.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,18 +22,18 @@ pub struct UpdateLog {
 /// Trains until `ppo.counters.num_timesteps >= until_timesteps` or `on_update` returns false.
 /// `relabel` may rewrite `buf.rewards` before the advantages are computed (it sees the whole
 /// rollout, and the agent, for log-probabilities).
-pub fn train<E: Env + Clone>(
+pub fn train<E: Env>(
     ppo: &mut Ppo,
     collector: &mut Collector<E>,
     until_timesteps: u64,
     mut relabel: impl FnMut(&mut Ppo, &mut RolloutBuffer),
     mut on_update: impl FnMut(&Ppo, &UpdateLog) -> bool,
-) -> Vec<UpdateLog> {
+) -> Result<Vec<UpdateLog>, E::Error> {
     let cfg = ppo.config.clone();
     let mut buf = RolloutBuffer::new(cfg.num_steps, cfg.num_envs, ppo.obs_dim(), ppo.act_dim());
     let mut log = Vec::new();
     while ppo.counters.num_timesteps < until_timesteps {
-        collector.collect(ppo, &mut buf);
+        collector.collect(ppo, &mut buf)?;
         relabel(ppo, &mut buf);
         ppo.compute_advantages(&mut buf);
         let stats = ppo.update(&buf);
@@ -52,7 +52,7 @@ pub fn train<E: Env + Clone>(
             break;
         }
     }
-    log
+    Ok(log)
 }
 
 /// No relabeling: PPO optimizes the environment's reward.

@@ -11,7 +11,7 @@ fn reach_layout() -> ObsLayout {
 }
 
 fn reach_collector(cfg: &PpoConfig, seed: u64) -> Collector<Reach> {
-    Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], seed)
+    Collector::new(vec![Reach::new(ReachConfig::default()); cfg.num_envs], seed).unwrap()
 }
 
 fn weights(ppo: &Ppo) -> Vec<(String, Vec<f32>)> {
@@ -23,16 +23,19 @@ fn weights(ppo: &Ppo) -> Vec<(String, Vec<f32>)> {
 
 /// Stated: PPO reaches a success rate of at least 0.95 (final distance under 5 cm, 200
 /// deterministic episodes on held-out resets) within 40,960 environment steps (20 updates of
-/// 8 envs x 256 steps). Measured: 0.995, 1.0, 1.0 for seeds 1, 2, 3.
+/// 8 envs x 256 steps). Measured (`reach_ppo` example, `-- SEED 40960`, seed 1 being this test),
+/// since the tasks reset from per-episode seeds (decision 080): 0.97, 1.0, 0.915, 1.0, 1.0 for
+/// seeds 1 to 5; seed 3 falls short of the statement. With one reset stream for all lanes, before:
+/// 0.995, 1.0, 1.0 for seeds 1 to 3.
 #[test]
 fn ppo_solves_reach_within_40960_steps() {
     tch::set_num_threads(1);
     let cfg = ppo_config();
     let mut ppo = Ppo::new(cfg.clone(), 4, 2, 1, 40_960, tch::Device::Cpu).unwrap();
     let mut col = reach_collector(&cfg, 101);
-    let log = train(&mut ppo, &mut col, 40_960, env_reward, |_, _| true);
+    let log = train(&mut ppo, &mut col, 40_960, env_reward, |_, _| true).unwrap();
     assert_eq!(ppo.counters.num_timesteps, 40_960);
-    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999);
+    let ev = evaluate(&ppo, &mut Reach::new(ReachConfig::default()), 200, 999).unwrap();
     let first = &log[0];
     let last = log.last().unwrap();
     println!("first update {first:?}\nlast update {last:?}\neval {ev:?}");
@@ -48,7 +51,7 @@ fn short_run(seed: u64, updates: u64) -> (Vec<(String, Vec<f32>)>, Vec<UpdateSta
     let cfg = PpoConfig { num_steps: 64, num_envs: 2, num_minibatches: 4, update_epochs: 2, ..ppo_config() };
     let mut ppo = Ppo::new(cfg.clone(), 4, 2, seed, 1000, tch::Device::Cpu).unwrap();
     let mut col = reach_collector(&cfg, seed + 1);
-    let log = train(&mut ppo, &mut col, updates * 128, env_reward, |_, _| true);
+    let log = train(&mut ppo, &mut col, updates * 128, env_reward, |_, _| true).unwrap();
     (weights(&ppo), log.into_iter().map(|r| UpdateStats { samples_per_s: 0.0, update_seconds: 0.0, ..r.stats }).collect())
 }
 
@@ -83,17 +86,17 @@ fn checkpoint_resumes_exactly() {
     };
     let mut a = Ppo::new(cfg.clone(), 4, 2, 9, 512, tch::Device::Cpu).unwrap();
     let mut col_a = reach_collector(&cfg, 10);
-    let full = strip(train(&mut a, &mut col_a, 512, env_reward, |_, _| true));
+    let full = strip(train(&mut a, &mut col_a, 512, env_reward, |_, _| true).unwrap());
 
     let mut b = Ppo::new(cfg.clone(), 4, 2, 9, 512, tch::Device::Cpu).unwrap();
     let mut col_b = reach_collector(&cfg, 10);
-    let mut first = strip(train(&mut b, &mut col_b, 256, env_reward, |_, _| true));
+    let mut first = strip(train(&mut b, &mut col_b, 256, env_reward, |_, _| true).unwrap());
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ppo.ckpt");
     b.save_checkpoint(&path, &reach_layout()).unwrap();
     drop(b);
     let mut c = Ppo::load_checkpoint(&path, &reach_layout(), tch::Device::Cpu).unwrap();
-    first.extend(strip(train(&mut c, &mut col_b, 512, env_reward, |_, _| true)));
+    first.extend(strip(train(&mut c, &mut col_b, 512, env_reward, |_, _| true).unwrap()));
     assert_eq!(full, first, "resumed diagnostics differ");
     assert_eq!(weights(&a), weights(&c), "resumed weights differ");
     assert_eq!(a.counters, c.counters);
@@ -148,7 +151,7 @@ fn target_kl_stops_the_update_early() {
     let cfg = PpoConfig { num_steps: 128, num_envs: 2, num_minibatches: 4, update_epochs: 10, target_kl: Some(1e-6), ..ppo_config() };
     let mut ppo = Ppo::new(cfg.clone(), 4, 2, 3, 1000, tch::Device::Cpu).unwrap();
     let mut col = reach_collector(&cfg, 4);
-    let log = train(&mut ppo, &mut col, 256, env_reward, |_, _| true);
+    let log = train(&mut ppo, &mut col, 256, env_reward, |_, _| true).unwrap();
     let s = &log[0].stats;
     assert!(s.stopped_by_target_kl, "{s:?}");
     assert_eq!(s.minibatches_done, 1, "{s:?}");

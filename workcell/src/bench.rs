@@ -5,7 +5,7 @@
 use crate::CellError;
 use crate::config::{EpisodeMode, WorkcellConfig};
 use crate::expert::{Expert, ExpertConfig};
-use crate::task::{ACT_DIM, PnpEnv, ResetOptions, VecEnv};
+use crate::task::{vec_env, ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -148,12 +148,8 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
     let expert_rate = done_steps as f64 / te.elapsed().as_secs_f64();
 
     // K workcells stepped together on the same core.
-    let mut venv = VecEnv::new(&cfg, vec_k, 99)?;
-    let d = venv.obs_dim();
-    let mut vobs = vec![0f32; vec_k * d];
-    venv.reset(&mut vobs)?;
+    let mut venv = vec_env(&cfg, vec_k, EpisodeStart::Home, 99)?;
     let mut acts = vec![0f32; vec_k * ACT_DIM];
-    let (mut rew, mut term, mut trunc) = (vec![0f32; vec_k], vec![false; vec_k], vec![false; vec_k]);
     let mut wanders: Vec<Wander> = (0..vec_k).map(|i| Wander::new(100 + i as u64)).collect();
     let vec_steps = (env_steps / vec_k as u64).max(1);
     let t1 = Instant::now();
@@ -161,7 +157,7 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
         for (i, w) in wanders.iter_mut().enumerate() {
             acts[i * ACT_DIM..(i + 1) * ACT_DIM].copy_from_slice(&w.next());
         }
-        venv.step(&acts, &mut vobs, &mut rew, &mut term, &mut trunc)?;
+        venv.step(&acts)?;
     }
     let vwall = t1.elapsed().as_secs_f64();
     let vec_rate = (vec_steps * vec_k as u64) as f64 / vwall;

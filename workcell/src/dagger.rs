@@ -41,7 +41,7 @@ pub fn collect(
     let (mut obs, mut next) = (vec![0f32; d], vec![0f32; d]);
     let mut out = Labelled::default();
     for e in 0..episodes {
-        env.reset(seed.wrapping_add(e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
+        env.reset(pnp_common::env::episode_seed(seed, e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
         expert.reset(&env);
         env.observe(&mut obs);
         loop {

@@ -116,7 +116,7 @@ pub fn record(
     let mut data = DemoDataset::new(rec.meta(seed))?;
     data.reserve(episodes as usize);
     for e in 0..episodes {
-        let ep = rec.record_episode(seed.wrapping_add(e))?;
+        let ep = rec.record_episode(pnp_common::env::episode_seed(seed, e))?;
         data.push_episode(ep.as_episode())?;
         progress(e + 1);
     }

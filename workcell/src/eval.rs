@@ -169,7 +169,7 @@ pub fn evaluate_expert_with(
     let mut tally = Tally::default();
     let t0 = std::time::Instant::now();
     for e in 0..episodes {
-        let info = expert_episode(&mut env, &mut expert, seed.wrapping_add(e), &mut obs)?;
+        let info = expert_episode(&mut env, &mut expert, pnp_common::env::episode_seed(seed, e), &mut obs)?;
         tally.add(&info);
         progress(e + 1, &tally);
     }
@@ -196,7 +196,7 @@ pub fn evaluate_policy(
     let mut tally = Tally::default();
     let t0 = std::time::Instant::now();
     for e in 0..episodes {
-        env.reset(seed.wrapping_add(e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
+        env.reset(pnp_common::env::episode_seed(seed, e), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
         env.observe(&mut obs);
         loop {
             let a = pnp_common::action::clip(&policy(&obs));

@@ -9,8 +9,9 @@ use anyhow::{bail, Context};
 use pnp_workcell::config::WorkcellConfig;
 use pnp_workcell::demos::{DemoNoise, DemoRecorder};
 use pnp_workcell::expert::{Expert, ExpertConfig};
-use pnp_workcell::task::{EpisodeEnd, EpisodeStart, PnpEnv, ResetOptions, StepInfo, StepOutcome, ACT_DIM};
+use pnp_workcell::task::{vec_env, EpisodeEnd, EpisodeStart, StepInfo, WorkcellEnv, ACT_DIM};
 use pnp_common::action;
+use pnp_common::env::{episode_seed, Env, Step};
 use pnp_common::assignment::{Assignment, EvalPolicy, Start, Work};
 use pnp_common::rng::LearnerRng;
 use pnp_proto::chunk::{ChunkMeta, RolloutChunk, StepFlags};
@@ -63,7 +64,7 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
         Work::Expert { demo_phase, seed, noise, .. } => {
             let mut rec = DemoRecorder::new(cfg, *demo_phase, DemoNoise::default().with(noise))?;
             episodes(ctx, end.as_mut(), |i| {
-                let ep = rec.record_episode(seed.wrapping_add(i))?;
+                let ep = rec.record_episode(episode_seed(*seed, i))?;
                 let h = ep.acts.len() / ACT_DIM;
                 let d = ep.obs.len() / (h + 1);
                 let mut c = Rows::new(d);
@@ -80,7 +81,7 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
             if *policy != EvalPolicy::Learned {
                 pnp_workcell::eval::expert_drive(&mut cfg);
             }
-            let mut env = PnpEnv::new(cfg)?;
+            let mut env = WorkcellEnv::new(cfg, EpisodeStart::Home)?;
             let mut expert = Expert::new(expert_cfg);
             let mut net: Option<Policy> = None;
             if *policy == EvalPolicy::Learned {
@@ -89,19 +90,18 @@ pub fn execute(ctx: &Ctx, mut end: Box<dyn ActorEnd>) -> anyhow::Result<()> {
             episodes(ctx, end.as_mut(), |i| {
                 let d = env.obs_dim();
                 let (mut obs, mut next) = (vec![0f32; d], vec![0f32; d]);
-                env.reset(seed.wrapping_add(i), ResetOptions { start: EpisodeStart::Home, ..Default::default() })?;
-                expert.reset(&env);
-                env.observe(&mut obs);
+                env.reset(episode_seed(*seed, i), &mut obs)?;
+                expert.reset(&env.env);
                 let mut c = Rows::new(d);
                 loop {
                     let a: Vec<f32> = match &net {
                         Some(p) => action::clip(&p.mean(&obs)),
-                        None => expert.act(&env).to_vec(),
+                        None => expert.act(&env.env).to_vec(),
                     };
-                    let stage = env.info().stage;
+                    let stage = env.env.info().stage;
                     let out = env.step(&a, &mut next)?;
-                    c.push_outcome(&obs, &next, &a, 0.0, stage, &out);
-                    if out.terminated || out.truncated {
+                    c.push_step(&obs, &next, &a, 0.0, stage, &out);
+                    if out.end.is_over() {
                         return Ok(c);
                     }
                     obs.copy_from_slice(&next);
@@ -150,27 +150,15 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
         Start::Home => EpisodeStart::Home,
         Start::Holding => EpisodeStart::Holding,
     };
+    // Actor a's workcells continue the seeds where actor a - 1's end (`training_seed`).
     let first = seed.wrapping_add(ctx.reg.actor_id as u64 * k as u64);
-    let mut envs = (0..k).map(|_| PnpEnv::new(cfg.clone())).collect::<Result<Vec<_>, _>>()?;
-    let d = envs[0].obs_dim();
-    let mut obs = vec![0f32; k * d];
-    // Episode seeds: workcell j's n-th episode is seeded from (first + j, n) so that they never
-    // collide between workcells or actors.
-    let mut episode_no = vec![0u64; k];
-    let reset = |env: &mut PnpEnv, j: usize, n: u64, out: &mut [f32]| -> anyhow::Result<()> {
-        env.reset(first.wrapping_add(j as u64).wrapping_add(n.wrapping_mul(0x9E37_79B9)), ResetOptions { start, ..Default::default() })?;
-        env.observe(out);
-        Ok(())
-    };
-    for (j, env) in envs.iter_mut().enumerate() {
-        reset(env, j, 0, &mut obs[j * d..(j + 1) * d])?;
-    }
+    let mut envs = vec_env(&cfg, k, start, first)?;
+    let d = envs.obs_dim();
     let mut rng = LearnerRng::seed_from_u64(first ^ 0xAC70_45EE);
     // Each workcell's exploration noise (unit normal per step; an AR(1) walk when rho > 0).
     let mut noise = ExplorationNoise::new(k, ACT_DIM, rho as f32);
     let mut policy: Option<Policy> = None;
     let mut round = 0u64;
-    let mut next = vec![0f32; d];
     while !ctx.over() {
         // Sync: a new version for every round (exact on-policy). Async: the newest at hand.
         let have = policy.as_ref().map_or(0, |p| p.version);
@@ -188,19 +176,16 @@ fn train(ctx: &Ctx, end: &mut dyn ActorEnd, cfg: WorkcellConfig, seed: u64, step
         ctx.counters.policy_version.store(p.version, Ordering::Relaxed);
         let mut rows: Vec<Rows> = (0..k).map(|_| Rows::new(d)).collect();
         for _ in 0..steps {
+            let obs = envs.obs().to_vec();
+            let stages: Vec<u8> = envs.envs().iter().map(|e| e.env.info().stage).collect();
             let (actions, log_probs) = p.sample_with_noise(&obs, noise.next(&mut rng));
-            for (j, env) in envs.iter_mut().enumerate() {
-                let a = &actions[j * ACT_DIM..(j + 1) * ACT_DIM];
-                let clipped = action::clip(a);
-                let stage = env.info().stage;
-                let out = env.step(&clipped, &mut next)?;
-                rows[j].push_outcome(&obs[j * d..(j + 1) * d], &next, a, log_probs[j], stage, &out);
-                if out.terminated || out.truncated {
-                    episode_no[j] += 1;
+            // The rollout keeps the unclipped draw; the workcells apply it clipped.
+            let out = envs.step(&actions)?;
+            for (j, s) in out.iter().enumerate() {
+                let (row, a) = (j * d..(j + 1) * d, j * ACT_DIM..(j + 1) * ACT_DIM);
+                rows[j].push_step(&obs[row.clone()], &envs.final_obs()[row], &actions[a], log_probs[j], stages[j], s);
+                if s.end.is_over() {
                     noise.restart(j);
-                    reset(env, j, episode_no[j], &mut obs[j * d..(j + 1) * d])?;
-                } else {
-                    obs[j * d..(j + 1) * d].copy_from_slice(&next);
                 }
             }
             if ctx.over() {
@@ -322,9 +307,9 @@ impl Rows {
         c.flags.push(flags(info, end, grew));
     }
 
-    fn push_outcome(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, out: &StepOutcome) {
-        self.push(obs, next, a, log_prob, stage, &out.info, out.end());
-        *self.c.rewards.last_mut().expect("a row") = out.reward as f32;
+    fn push_step(&mut self, obs: &[f32], next: &[f32], a: &[f32], log_prob: f32, stage: u8, step: &Step<StepInfo>) {
+        self.push(obs, next, a, log_prob, stage, &step.info, step.end);
+        *self.c.rewards.last_mut().expect("a row") = step.reward;
     }
 
     fn into_chunk(mut self, meta: ChunkMeta) -> RolloutChunk {

@@ -12,7 +12,7 @@ use pnp_discriminator::airl::DiscStats;
 use pnp_discriminator::trainer::Airl;
 use pnp_discriminator::transitions::Transitions;
 use pnp_learner::buffer::RolloutBuffer;
-use pnp_learner::env::Env;
+use pnp_common::env::Env;
 use pnp_learner::rollout::Collector;
 use pnp_learner::{Ppo, UpdateStats};
 
@@ -36,7 +36,7 @@ pub fn rollout_transitions(buf: &RolloutBuffer) -> Transitions {
 }
 
 /// Runs `rounds` AIRL rounds for one phase.
-pub fn train_airl<E: Env + Clone>(
+pub fn train_airl<E: Env>(
     ppo: &mut Ppo,
     collector: &mut Collector<E>,
     airl: &mut Airl,
@@ -48,7 +48,7 @@ pub fn train_airl<E: Env + Clone>(
     let mut buf = RolloutBuffer::new(cfg.num_steps, cfg.num_envs, ppo.obs_dim(), ppo.act_dim());
     let mut log = Vec::new();
     for round in 0..rounds {
-        collector.collect(ppo, &mut buf);
+        collector.collect(ppo, &mut buf)?;
         let t = rollout_transitions(&buf);
         let lp = |o: &[f32], a: &[f32]| ppo.log_prob(o, a);
         buf.rewards = airl.generator_rewards(phase, &t, &lp)?;

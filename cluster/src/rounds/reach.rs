@@ -1,23 +1,22 @@
 //! Demonstrations from the reaching task's optimal controller.
 
+use pnp_common::env::{episode_seed, Env};
 use pnp_discriminator::transitions::Transitions;
-use pnp_learner::env::Env;
-use pnp_common::rng::LearnerRng;
 use pnp_learner::tasks::reach::Reach;
 
-/// `episodes` episodes of [`Reach::expert_action`], as transitions (`done` only on real
-/// termination, never on the time limit).
+/// `episodes` episodes of [`Reach::expert_action`], episode i seeded [`episode_seed`]`(seed, i)`,
+/// as transitions (`done` only on real termination, never on the time limit).
 pub fn reach_expert_demos(env: &mut Reach, episodes: usize, seed: u64) -> Transitions {
-    let mut rng = LearnerRng::seed_from_u64(seed);
     let mut t = Transitions::new(env.obs_dim(), env.act_dim());
-    for _ in 0..episodes {
-        let mut obs = env.reset(&mut rng);
+    let (mut obs, mut next) = (vec![0f32; env.obs_dim()], vec![0f32; env.obs_dim()]);
+    for i in 0..episodes {
+        let Ok(()) = env.reset(episode_seed(seed, i as u64), &mut obs);
         loop {
             let a = env.expert_action(&obs);
-            let out = env.step(&a);
-            t.push(&obs, &a, &out.obs, out.terminated);
-            obs = out.obs;
-            if out.terminated || out.truncated {
+            let Ok(out) = env.step(&a, &mut next);
+            t.push(&obs, &a, &next, out.end.terminated());
+            obs.copy_from_slice(&next);
+            if out.end.is_over() {
                 break;
             }
         }

@@ -12,8 +12,9 @@ class PalletPnPVecEnv(VecEnv):
 
     Same-step autoreset as SB3 expects: where an episode ends, the returned observation is the
     next episode's first, and ``infos[i]`` holds ``terminal_observation`` and
-    ``TimeLimit.truncated``. Episode j of workcell i runs with seed ``seed + i + K * j``
-    (``seed(s)`` sets it for the next ``reset()``). Wrap it in `VecMonitor` for episode
+    ``TimeLimit.truncated``. Episode j of workcell i runs with seed
+    ``seed + i + 0x9E3779B9 * j``, as pnp's actors seed theirs (``seed(s)`` sets ``seed`` for the
+    next ``reset()``). Wrap it in `VecMonitor` for episode
     returns and SB3's success rate (``is_success``).
     """
 

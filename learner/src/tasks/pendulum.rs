@@ -8,7 +8,9 @@
 
 use rand::Rng;
 
-use crate::env::{Env, StepOutcome};
+use std::convert::Infallible;
+
+use pnp_common::env::{Env, EpisodeEnd, Step};
 use pnp_common::rng::LearnerRng;
 
 pub const MAX_SPEED: f64 = 8.0;
@@ -55,6 +57,9 @@ impl Pendulum {
 }
 
 impl Env for Pendulum {
+    type Info = ();
+    type Error = Infallible;
+
     fn obs_dim(&self) -> usize {
         3
     }
@@ -63,18 +68,23 @@ impl Env for Pendulum {
         1
     }
 
-    fn reset(&mut self, rng: &mut LearnerRng) -> Vec<f32> {
+    /// Gymnasium's start, uniform angle and speed, drawn from the episode's own seed.
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), Infallible> {
+        let mut rng = LearnerRng::seed_from_u64(seed);
         let pi = std::f64::consts::PI;
         self.theta = rng.0.random_range(-pi..pi);
         self.theta_dot = rng.0.random_range(-1.0..1.0);
         self.t = 0;
-        self.observe()
+        obs.copy_from_slice(&self.observe());
+        Ok(())
     }
 
-    fn step(&mut self, action: &[f32]) -> StepOutcome {
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Step<()>, Infallible> {
         let reward = self.step_torque(action[0].clamp(-1.0, 1.0) * MAX_TORQUE as f32) as f32;
         self.t += 1;
-        StepOutcome { obs: self.observe(), reward, terminated: false, truncated: self.t >= HORIZON, success: false }
+        obs.copy_from_slice(&self.observe());
+        let end = if self.t >= HORIZON { EpisodeEnd::Truncated } else { EpisodeEnd::Continues };
+        Ok(Step { reward, end, success: false, info: () })
     }
 }
 

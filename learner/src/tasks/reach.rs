@@ -11,7 +11,9 @@
 
 use rand::Rng;
 
-use crate::env::{Env, StepOutcome};
+use std::convert::Infallible;
+
+use pnp_common::env::{Env, EpisodeEnd, Step};
 use pnp_common::rng::LearnerRng;
 
 /// Scales `a` back onto the unit disc when it lies outside.
@@ -87,6 +89,9 @@ impl Reach {
 }
 
 impl Env for Reach {
+    type Info = ();
+    type Error = Infallible;
+
     fn obs_dim(&self) -> usize {
         4
     }
@@ -95,15 +100,18 @@ impl Env for Reach {
         2
     }
 
-    fn reset(&mut self, rng: &mut LearnerRng) -> Vec<f32> {
+    /// Start and target uniform in the arena, drawn from the episode's own seed.
+    fn reset(&mut self, seed: u64, obs: &mut [f32]) -> Result<(), Infallible> {
+        let mut rng = LearnerRng::seed_from_u64(seed);
         let h = self.cfg.arena_half_m;
         self.pos = [rng.0.random_range(-h..h), rng.0.random_range(-h..h)];
         self.target = [rng.0.random_range(-h..h), rng.0.random_range(-h..h)];
         self.t = 0;
-        Self::observe(self.pos, self.target)
+        obs.copy_from_slice(&Self::observe(self.pos, self.target));
+        Ok(())
     }
 
-    fn step(&mut self, action: &[f32]) -> StepOutcome {
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<Step<()>, Infallible> {
         let s = self.cfg.max_step_m * self.cfg.gain;
         let a = clip_to_disc([action[0], action[1]]);
         for i in 0..2 {
@@ -113,13 +121,9 @@ impl Env for Reach {
         }
         self.t += 1;
         let dist = self.distance();
-        StepOutcome {
-            obs: Self::observe(self.pos, self.target),
-            reward: -dist,
-            terminated: false,
-            truncated: self.t >= self.cfg.horizon,
-            success: dist < self.cfg.success_radius_m,
-        }
+        obs.copy_from_slice(&Self::observe(self.pos, self.target));
+        let end = if self.t >= self.cfg.horizon { EpisodeEnd::Truncated } else { EpisodeEnd::Continues };
+        Ok(Step { reward: -dist, end, success: dist < self.cfg.success_radius_m, info: () })
     }
 }
 

@@ -16,6 +16,7 @@ use crate::config::{ActionMode, ActivePallet, EpisodeMode, WorkcellConfig};
 use nalgebra::{Isometry3, Vector3};
 use pnp_common::ObsLayout;
 pub use pnp_common::action::ACT_DIM;
+pub use pnp_common::env::EpisodeEnd;
 use pnp_common::action::{self, AxisMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -75,23 +76,9 @@ pub struct StepOutcome {
     pub info: StepInfo,
 }
 
-/// How a step left its episode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum EpisodeEnd {
-    Continues,
-    /// Ended by the task (success or failure): nothing follows, no value is bootstrapped.
-    Terminated,
-    /// Cut off at the horizon: the episode could have gone on, its value is bootstrapped.
-    Truncated,
-}
-
 impl StepOutcome {
     pub fn end(&self) -> EpisodeEnd {
-        match (self.terminated, self.truncated) {
-            (true, _) => EpisodeEnd::Terminated,
-            (false, true) => EpisodeEnd::Truncated,
-            (false, false) => EpisodeEnd::Continues,
-        }
+        EpisodeEnd::from_flags(self.terminated, self.truncated)
     }
 }
 

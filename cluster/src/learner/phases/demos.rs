@@ -38,7 +38,7 @@ pub(super) fn demos(ctx: &mut RunCtx) -> anyhow::Result<PhaseEnd> {
                 DemoPhase::Place => outcome.seated,
             } as u32;
             total += 1;
-            data.push_episode(Episode { seed: seed.wrapping_add(i as u64), obs: &obs, acts: &c.actions, rewards: &c.rewards, stage: &stage, terminated: false, outcome })?;
+            data.push_episode(Episode { seed: pnp_common::env::episode_seed(seed, i as u64), obs: &obs, acts: &c.actions, rewards: &c.rewards, stage: &stage, terminated: false, outcome })?;
         }
         ctx.store.save(ctx.run_id, Some(Phase::Demos), &name, &data.to_bytes())?;
         summary.insert(format!("{}_episodes", dp.as_str()), total.into());
