@@ -422,11 +422,17 @@ transport = "grpc"
     std::fs::write(&spec_path, spec).unwrap();
     let run = w.ctl_opt().expect("control API over TLS").start(&spec_path).unwrap().run_id;
 
-    // Both actors work in the training phase: a round of two chunks (2 x 256 steps) came in.
+    // Both actors work in the training phase: a round of two chunks (2 x 256 steps) comes in.
+    // Actor `a` may join the phase some rounds after `b`: the heartbeat that tells it the phase
+    // changed crosses the delay and the loss, and the rounds go on with `b` meanwhile.
     let updated = |r: &pb::Run, n: u64| r.current_phase == "airl-pick" && phase(r, "airl-pick").updates >= n;
     w.wait_for(&run, 120, "three updates of airl-pick", |r| updated(r, 3));
-    let before = updates_of(&w.runs(), &run, "airl-pick");
-    assert!(before.windows(2).any(|p| p[1].1 - p[0].1 == 2 * N_STEPS) || before.first().is_some_and(|f| f.1 == 2 * N_STEPS), "no round with both actors: {before:?}\n{}", w.logs());
+    let both = |u: &[(f64, u64)]| u.windows(2).any(|p| p[1].1 - p[0].1 == 2 * N_STEPS) || u.first().is_some_and(|f| f.1 == 2 * N_STEPS);
+    let waiting = Instant::now();
+    while !both(&updates_of(&w.runs(), &run, "airl-pick")) {
+        assert!(waiting.elapsed() < Duration::from_secs(60), "no round with both actors: {:?}\n{}", updates_of(&w.runs(), &run, "airl-pick"), w.logs());
+        std::thread::sleep(Duration::from_millis(200));
+    }
     let b_metrics = format!("{}:9103", w.hosts[1].addr);
     let regs_before = w.metrics(&b_metrics).and_then(|m| gauge(&m, "pnp_actor_registrations")).expect("actor b's metrics, from this host across its veth");
 
