@@ -574,6 +574,14 @@ fn run(cli: Cli) -> Result<()> {
                 for c in &r.states {
                     println!("  {:<8} {:5.1}% of steps, {:6.1} us each", c.state, c.share_of_steps * 100.0, c.us_per_env_step);
                 }
+                println!("contact steps by pallets awake: awake, steps, us each, share of the contact time");
+                for a in &r.contact_by_awake {
+                    println!("  {:>2} {:6} {:7.0} {:5.1}%", a.awake_pallets, a.steps, a.us_per_env_step, a.share_of_contact_time * 100.0);
+                }
+                println!("solved per contact step: pairs, manifolds, solver contacts");
+                for c in &r.contact_pairs {
+                    println!("  {:<14} {:6.2} {:7.2} {:7.2}", c.kinds, c.pairs, c.manifolds, c.solver_contacts);
+                }
                 println!("idle floor (arm still, nothing awake): {:.0} env steps/s", r.idle_env_steps_per_sec);
                 println!("expert episodes: {:.0} env steps/s", r.expert_env_steps_per_sec);
                 println!("vector of {}: {:.0} env steps/s, {:.0} physics steps/s", r.vec_k, r.vec_env_steps_per_sec, r.vec_physics_steps_per_sec);

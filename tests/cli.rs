@@ -94,6 +94,23 @@ fn bench_env_json_has_the_contract_fields_and_a_consistent_breakdown() {
     let whole = v["us_per_env_step"].as_f64().unwrap();
     // (The states time env.step inside the loop the whole is timed over: a part, never more.)
     assert!(us > 0.0 && us <= whole * 1.0001, "the states' time {us} us against {whole} us per step");
+    // The contact steps by pallets awake: every contact step once, and all of their time. A
+    // reset leaves the stacks awake for their first steps, so there are some, and the solver
+    // then works on the nests' pallet-pallet pairs.
+    let contact = &states[2];
+    let by_awake = v["contact_by_awake"].as_array().unwrap();
+    let steps: u64 = by_awake.iter().map(|a| a["steps"].as_u64().unwrap()).sum();
+    assert_eq!(steps as f64, (contact["share_of_steps"].as_f64().unwrap() * 200.0).round());
+    assert!(steps > 0);
+    assert!(by_awake.iter().all(|a| (1..=20).contains(&a["awake_pallets"].as_u64().unwrap())));
+    let share: f64 = by_awake.iter().map(|a| a["share_of_contact_time"].as_f64().unwrap()).sum();
+    assert!((share - 1.0).abs() < 1e-9, "contact time shares sum to {share}");
+    let pairs = v["contact_pairs"].as_array().unwrap();
+    let kinds: Vec<&str> = pairs.iter().map(|c| c["kinds"].as_str().unwrap()).collect();
+    assert_eq!(kinds, ["pallet-pallet", "pallet-fixed", "robot-pallet", "robot-fixed"]);
+    let nests = &pairs[0];
+    assert!(nests["pairs"].as_f64().unwrap() > 0.0);
+    assert!(nests["manifolds"].as_f64().unwrap() >= nests["pairs"].as_f64().unwrap());
 }
 
 /// A saved policy through the CLI as a user would: `pnp demos`, `pnp bc`, then `pnp eval

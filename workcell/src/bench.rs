@@ -3,6 +3,7 @@
 //! Benchmarks print figures; tests never time things.
 
 use crate::CellError;
+use crate::cell::workcell::PAIR_KINDS;
 use crate::config::{EpisodeMode, WorkcellConfig};
 use crate::expert::{Expert, ExpertConfig};
 use crate::task::{vec_env, ACT_DIM, EpisodeStart, PnpEnv, ResetOptions};
@@ -25,6 +26,12 @@ pub struct EnvBench {
     /// open, no pallet awake), `gripper` (fingers dynamic, no pallet awake), `contact` (a pallet
     /// awake). Each is the share of steps and the mean microseconds of one.
     pub states: Vec<StateCost>,
+    /// The `contact` steps split by how many pallets were awake when the step started: what a
+    /// woken pallet costs.
+    pub contact_by_awake: Vec<AwakeCost>,
+    /// The contact pairs the solver worked on after a `contact` step, per such step on average,
+    /// by the kinds of part (`cell::workcell::PAIR_KINDS`). Counted outside the timed steps.
+    pub contact_pairs: Vec<MeanPairCount>,
     /// The floor: the arm holding still at home with the gripper open and every pallet asleep
     /// (the cost of the robot and the world alone).
     pub idle_env_steps_per_sec: f64,
@@ -42,6 +49,22 @@ pub struct StateCost {
     pub state: &'static str,
     pub share_of_steps: f64,
     pub us_per_env_step: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AwakeCost {
+    pub awake_pallets: usize,
+    pub steps: u64,
+    pub us_per_env_step: f64,
+    pub share_of_contact_time: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MeanPairCount {
+    pub kinds: &'static str,
+    pub pairs: f64,
+    pub manifolds: f64,
+    pub solver_contacts: f64,
 }
 
 const STATES: [&str; 3] = ["free", "gripper", "contact"];
@@ -90,13 +113,28 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
     let mut act = Wander::new(7);
     let (mut resets, mut reset_s, mut awake_sum) = (0u64, 0.0, 0u64);
     let (mut state_n, mut state_s) = ([0u64; 3], [0f64; 3]);
+    let pallets = cfg.layout.pallet_count as usize;
+    let (mut awake_n, mut awake_s) = (vec![0u64; pallets + 1], vec![0f64; pallets + 1]);
+    let mut census = [[0usize; 3]; PAIR_KINDS.len()];
+    let mut census_s = 0.0;
     let t0 = Instant::now();
     for i in 0..env_steps {
         let state = step_state(&env);
+        let awake = env.cell().awake_pallets();
         let ts = Instant::now();
         let out = env.step(&act.next(), &mut obs)?;
-        state_s[state] += ts.elapsed().as_secs_f64();
+        let dt = ts.elapsed().as_secs_f64();
+        state_s[state] += dt;
         state_n[state] += 1;
+        if state == 2 {
+            awake_n[awake] += 1;
+            awake_s[awake] += dt;
+            let tc = Instant::now();
+            for (sum, c) in census.iter_mut().zip(env.cell().contact_census()) {
+                *sum = [sum[0] + c.pairs, sum[1] + c.manifolds, sum[2] + c.solver_contacts];
+            }
+            census_s += tc.elapsed().as_secs_f64();
+        }
         awake_sum += env.cell().awake_pallets() as u64;
         if out.terminated || out.truncated {
             let r0 = Instant::now();
@@ -108,7 +146,9 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
             act = Wander::new(1000 + i);
         }
     }
-    let wall = t0.elapsed().as_secs_f64();
+    let wall = t0.elapsed().as_secs_f64() - census_s;
+    let contact_s: f64 = awake_s.iter().sum();
+    let contact_n = state_n[2].max(1) as f64;
 
     // The floor: the arm still at home, nothing awake.
     env.reset(7, ResetOptions::default())?;
@@ -175,6 +215,25 @@ pub fn bench_env(scenario: &str, env_steps: u64, vec_k: usize) -> Result<EnvBenc
                 state: STATES[k],
                 share_of_steps: state_n[k] as f64 / env_steps as f64,
                 us_per_env_step: if state_n[k] > 0 { state_s[k] * 1e6 / state_n[k] as f64 } else { 0.0 },
+            })
+            .collect(),
+        contact_by_awake: (1..=pallets)
+            .filter(|&a| awake_n[a] > 0)
+            .map(|a| AwakeCost {
+                awake_pallets: a,
+                steps: awake_n[a],
+                us_per_env_step: awake_s[a] * 1e6 / awake_n[a] as f64,
+                share_of_contact_time: awake_s[a] / contact_s,
+            })
+            .collect(),
+        contact_pairs: PAIR_KINDS
+            .iter()
+            .zip(census)
+            .map(|(&kinds, [p, m, c])| MeanPairCount {
+                kinds,
+                pairs: p as f64 / contact_n,
+                manifolds: m as f64 / contact_n,
+                solver_contacts: c as f64 / contact_n,
             })
             .collect(),
         idle_env_steps_per_sec: idle_rate,

@@ -99,6 +99,29 @@ fn a_stacked_band_wall_meets_only_the_nest_wall_it_faces() {
 }
 
 #[test]
+fn the_census_counts_the_settling_nests_and_nothing_once_they_sleep() {
+    // Four columns of five on the pick stand, the arm at home: while the stacks settle after the
+    // reset, the solver works on the 16 nested pairs (sixteen manifolds each at square corners,
+    // as above) and the 4 bottom pallets on the stand, and on nothing of the robot's. Once the
+    // stacks sleep (0.5 s, 12 control steps), on nothing at all.
+    let cfg = WorkcellConfig::scenario("smooth").unwrap();
+    let mut cell = Workcell::new(cfg.clone()).unwrap();
+    cell.reset(&quiet_reset(&cfg, 16)).unwrap();
+    idle(&mut cell, 2);
+    let census = cell.contact_census();
+    let kinds: Vec<&str> = census.iter().map(|c| c.kinds).collect();
+    assert_eq!(kinds, ["pallet-pallet", "pallet-fixed", "robot-pallet", "robot-fixed"]);
+    let [nests, stand, robot, robot_fixed] = census[..] else { unreachable!() };
+    assert_eq!((nests.pairs, nests.manifolds), (16, 16 * 16), "{census:?}");
+    assert!(nests.solver_contacts > 0 && nests.solver_contacts <= 4 * nests.manifolds, "{census:?}");
+    assert_eq!(stand.pairs, 4, "{census:?}");
+    assert_eq!((robot.pairs, robot_fixed.pairs), (0, 0), "{census:?}");
+    idle(&mut cell, 30);
+    assert_eq!(cell.awake_pallets(), 0);
+    assert!(cell.contact_census().iter().all(|c| c.pairs == 0), "{:?}", cell.contact_census());
+}
+
+#[test]
 fn a_pallet_pushed_by_the_arm_moves_and_registers_a_contact() {
     let cfg = WorkcellConfig::scenario("smooth").unwrap();
     let mut cell = Workcell::new(cfg.clone()).unwrap();

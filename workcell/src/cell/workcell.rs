@@ -115,6 +115,20 @@ pub struct Workcell {
 }
 
 /// Converts a nalgebra pose (f64, the kinematics) to rapier's (glam, f32).
+/// The kinds of part pair [`Workcell::contact_census`] counts.
+pub const PAIR_KINDS: [&str; 4] = ["pallet-pallet", "pallet-fixed", "robot-pallet", "robot-fixed"];
+
+/// Contact pairs of one kind that the solver works on: how many, their manifolds with contact
+/// points (what the narrow phase updates), and the contacts the solver constrains after
+/// clustering.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PairCount {
+    pub kinds: &'static str,
+    pub pairs: usize,
+    pub manifolds: usize,
+    pub solver_contacts: usize,
+}
+
 pub fn to_pose(iso: &Isometry3<f64>) -> Pose {
     let t = iso.translation.vector;
     let q = iso.rotation.quaternion();
@@ -871,6 +885,43 @@ impl Workcell {
             .collect();
         out.sort_unstable();
         out.dedup();
+        out
+    }
+
+    /// What the solver works on this step: every contact pair with an awake dynamic body and at
+    /// least one contact point, counted by the kinds of its two parts (`pallet-pallet`,
+    /// `pallet-fixed` for the stands and the floor, `robot-pallet`, `robot-fixed`).
+    pub fn contact_census(&self) -> Vec<PairCount> {
+        let w = &self.world;
+        let kind = |h: ColliderHandle| match Part::decode(w.colliders[h].user_data) {
+            Part::Pallet(_) => 0,
+            p if p.is_robot() => 1,
+            _ => 2,
+        };
+        let awake = |h: ColliderHandle| {
+            w.colliders[h].parent().is_some_and(|b| w.bodies[b].is_dynamic() && !w.bodies[b].is_sleeping())
+        };
+        let mut out: Vec<PairCount> = PAIR_KINDS.iter().map(|&kinds| PairCount { kinds, ..Default::default() }).collect();
+        for pair in w.narrow_phase.contact_pairs() {
+            let PairContacts::Rigid(r) = &pair.contacts else { continue };
+            let manifolds = r.manifolds.iter().filter(|m| !m.points.is_empty()).count();
+            if manifolds == 0 || !(awake(pair.collider1) || awake(pair.collider2)) {
+                continue;
+            }
+            // With contact clustering the solver reads the clusters, else the manifolds.
+            let solved = if r.solver_clusters.is_empty() { &r.manifolds } else { &r.solver_clusters };
+            let (a, b) = (kind(pair.collider1), kind(pair.collider2));
+            let slot = match (a.min(b), a.max(b)) {
+                (0, 0) => 0,
+                (0, 2) => 1,
+                (0, 1) => 2,
+                _ => 3,
+            };
+            let c = &mut out[slot];
+            c.pairs += 1;
+            c.manifolds += manifolds;
+            c.solver_contacts += solved.iter().map(|m| m.data.solver_contacts.len()).sum::<usize>();
+        }
         out
     }
 
