@@ -114,14 +114,13 @@ pub struct Workcell {
     watched: Vec<(ColliderHandle, Part)>,
 }
 
-/// Converts a nalgebra pose (f64, the kinematics) to rapier's (glam, f32).
 /// The kinds of part pair [`Workcell::contact_census`] counts.
 pub const PAIR_KINDS: [&str; 4] = ["pallet-pallet", "pallet-fixed", "robot-pallet", "robot-fixed"];
 
 /// Contact pairs of one kind that the solver works on: how many, their manifolds with contact
 /// points (what the narrow phase updates), and the contacts the solver constrains after
 /// clustering.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct PairCount {
     pub kinds: &'static str,
     pub pairs: usize,
@@ -129,6 +128,7 @@ pub struct PairCount {
     pub solver_contacts: usize,
 }
 
+/// Converts a nalgebra pose (f64, the kinematics) to rapier's (glam, f32).
 pub fn to_pose(iso: &Isometry3<f64>) -> Pose {
     let t = iso.translation.vector;
     let q = iso.rotation.quaternion();
@@ -890,7 +890,7 @@ impl Workcell {
 
     /// What the solver works on this step: every contact pair with an awake dynamic body and at
     /// least one contact point, counted by the kinds of its two parts (`pallet-pallet`,
-    /// `pallet-fixed` for the stands and the floor, `robot-pallet`, `robot-fixed`).
+    /// `pallet-fixed` for the stands, the floor and the pedestal, `robot-pallet`, `robot-fixed`).
     pub fn contact_census(&self) -> Vec<PairCount> {
         let w = &self.world;
         let kind = |h: ColliderHandle| match Part::decode(w.colliders[h].user_data) {
